@@ -1,0 +1,168 @@
+r"""Discretisation of the USV model (SPEC §1.5, §1.6, D4).
+
+* :func:`rk4_step` — one classical Runge-Kutta step of the nonlinear model with the input held,
+  the prediction model :math:`f_d` of the controller (SPEC D4) and the plant integrator.
+* :func:`rk4_linearise` — the exact Jacobians of that RK4 map (chain rule through its four
+  stages), batched over a horizon, and the affine term that makes the linear model exact at the
+  linearisation point.
+* :func:`euler` and :func:`zoh` — forward-Euler and exact zero-order-hold discretisations of a
+  continuous linearisation (for lessons and estimators).
+* :func:`augment` — the input-increment (dF) augmentation with state xi = (x, F_prev).
+
+Arrays are batched over leading axes: ``x`` (N, 6), ``F`` (N, 4) give ``A_d`` (N, 6, 6).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+from .model import dynamics, jacobians
+from .params import NF, NX, USVParams
+from .validation import check_positive
+
+__all__ = ["rk4_step", "rk4_linearise", "euler", "zoh", "affine_term", "augment"]
+
+
+def rk4_step(x, F, d, p: USVParams, Ts: float, substeps: int = 1) -> np.ndarray:
+    r"""Integrate :math:`\dot x = f_c(x, F + d)` over ``Ts`` with ``substeps`` RK4 steps,
+    F and d held (SPEC D4, D9).
+
+    Parameters
+    ----------
+    x : (..., 6) array
+    F, d : (..., 4) arrays (``d`` may be ``None``)
+    p : USVParams
+    Ts : float
+        Step length [s].
+    substeps : int
+        Number of equal RK4 sub-steps (the plant may use more than one).
+    """
+    check_positive("Ts", Ts)
+    if substeps < 1:
+        raise ValueError(f"substeps must be >= 1, got {substeps!r}")
+    Fin = np.asarray(F, dtype=float) if d is None else np.asarray(F, float) + np.asarray(d, float)
+    h = Ts / substeps
+    x = np.asarray(x, dtype=float)
+    for _ in range(substeps):
+        k1 = dynamics(x, Fin, None, p)
+        k2 = dynamics(x + 0.5 * h * k1, Fin, None, p)
+        k3 = dynamics(x + 0.5 * h * k2, Fin, None, p)
+        k4 = dynamics(x + h * k3, Fin, None, p)
+        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return x
+
+
+def rk4_linearise(x, F, p: USVParams, Ts: float):
+    r"""One RK4 step and its exact Jacobians, batched (SPEC D4).
+
+    With :math:`k_1 = f(x, F)`, :math:`k_2 = f(x + \tfrac h2 k_1, F)`,
+    :math:`k_3 = f(x + \tfrac h2 k_2, F)`, :math:`k_4 = f(x + h k_3, F)` and
+    :math:`x^+ = x + \tfrac h6(k_1 + 2k_2 + 2k_3 + k_4)`, the chain rule gives
+    :math:`\partial k_{j}/\partial x = A(x_j)(I + c_j h\,\partial k_{j-1}/\partial x)` and
+    :math:`\partial k_{j}/\partial F = A(x_j)\,c_j h\,\partial k_{j-1}/\partial F + B`.
+
+    Parameters
+    ----------
+    x : (N, 6) array
+        Linearisation states.
+    F : (N, 4) array
+        Total thrust input at each state (commanded thrust plus the disturbance estimate).
+    p : USVParams
+    Ts : float
+
+    Returns
+    -------
+    x_next : (N, 6) array
+        RK4 map f_d(x, F).
+    A_d : (N, 6, 6) array
+        df_d/dx.
+    B_d : (N, 6, 4) array
+        df_d/dF.
+    """
+    check_positive("Ts", Ts)
+    x = np.asarray(x, dtype=float)
+    F = np.asarray(F, dtype=float)
+    h = Ts
+    eye = np.eye(NX)
+    stages = []
+    xj = x
+    dk_dx = np.zeros(x.shape[:-1] + (NX, NX))
+    dk_dF = np.zeros(x.shape[:-1] + (NX, NF))
+    k = None
+    for cj in (0.0, 0.5, 0.5, 1.0):
+        if k is not None:
+            xj = x + cj * h * k
+        Aj, Bj = jacobians(xj, F, p)
+        k = dynamics(xj, F, None, p)
+        dk_dx = Aj @ (eye + cj * h * dk_dx) if cj > 0 else Aj
+        dk_dF = Aj @ (cj * h * dk_dF) + Bj if cj > 0 else Bj
+        stages.append((k, dk_dx, dk_dF))
+    w = (1.0, 2.0, 2.0, 1.0)
+    x_next = x + (h / 6.0) * sum(wi * s[0] for wi, s in zip(w, stages, strict=True))
+    A_d = eye + (h / 6.0) * sum(wi * s[1] for wi, s in zip(w, stages, strict=True))
+    B_d = (h / 6.0) * sum(wi * s[2] for wi, s in zip(w, stages, strict=True))
+    return x_next, A_d, B_d
+
+
+def affine_term(x_next, A_d, B_d, x_bar, F_bar) -> np.ndarray:
+    r"""Affine term :math:`c = f_d(\bar x, \bar F) - A_d\bar x - B_d\bar F` (..., 6), so that
+    :math:`x_{k+1} \approx A_d x_k + B_d F_k + c_k` is exact at the linearisation point."""
+    return (
+        np.asarray(x_next)
+        - np.einsum("...ij,...j->...i", A_d, x_bar)
+        - np.einsum("...ij,...j->...i", B_d, F_bar)
+    )
+
+
+def euler(A, B, Ts: float):
+    r"""Forward Euler: :math:`A_d = I + T_s A`, :math:`B_d = T_s B` (SPEC §1.5)."""
+    check_positive("Ts", Ts)
+    A = np.asarray(A, dtype=float)
+    return np.eye(A.shape[-1]) + Ts * A, Ts * np.asarray(B, dtype=float)
+
+
+def zoh(A, B, Ts: float):
+    r"""Exact zero-order hold via the matrix exponential of the augmented matrix:
+
+    .. math::
+
+        \exp\left(T_s\begin{bmatrix}A & B\\ 0 & 0\end{bmatrix}\right)
+        = \begin{bmatrix}A_d & B_d\\ 0 & I\end{bmatrix}.
+
+    Batched over leading axes of ``A`` (..., n, n) and ``B`` (..., n, m).
+    """
+    check_positive("Ts", Ts)
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    n, mm = A.shape[-1], B.shape[-1]
+    batch = np.broadcast_shapes(A.shape[:-2], B.shape[:-2])
+    M = np.zeros(batch + (n + mm, n + mm))
+    M[..., :n, :n] = A
+    M[..., :n, n:] = B
+    E = scipy.linalg.expm(Ts * M)
+    return E[..., :n, :n], E[..., :n, n:]
+
+
+def augment(A_d, B_d):
+    r"""Input-increment augmentation (SPEC §1.6, D5): xi = (x, F_prev), input dF,
+
+    .. math::
+
+        A^{aug} = \begin{bmatrix}A_d & B_d\\ 0 & I\end{bmatrix},\qquad
+        B^{aug} = \begin{bmatrix}B_d\\ I\end{bmatrix}.
+
+    Returns arrays of shape (..., 10, 10) and (..., 10, 4).
+    """
+    A_d = np.asarray(A_d, dtype=float)
+    B_d = np.asarray(B_d, dtype=float)
+    n, mm = A_d.shape[-1], B_d.shape[-1]
+    batch = A_d.shape[:-2]
+    A_aug = np.zeros(batch + (n + mm, n + mm))
+    A_aug[..., :n, :n] = A_d
+    A_aug[..., :n, n:] = B_d
+    A_aug[..., n:, n:] = np.eye(mm)
+    B_aug = np.zeros(batch + (n + mm, mm))
+    B_aug[..., :n, :] = B_d
+    B_aug[..., n:, :] = np.eye(mm)
+    return A_aug, B_aug

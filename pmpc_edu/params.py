@@ -1,0 +1,197 @@
+"""Configuration dataclasses: vehicle, noise, estimator and controller settings.
+
+All are frozen and validated in ``__post_init__``; derive variations with
+:func:`dataclasses.replace`. Vectors and matrices are stored as read-only numpy arrays.
+Which numbers are the paper's and which are placeholders is recorded in the scenario files
+(``pmpc_edu/scenarios/*.toml``), not here: these classes hold values, whatever their source.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .validation import (
+    as_array,
+    check_eps,
+    check_finite,
+    check_nonnegative,
+    check_positive,
+    check_psd,
+)
+
+__all__ = ["USVParams", "NoiseParams", "EstimatorParams", "MPCConfig", "NX", "NF"]
+
+#: Number of states x = (x, y, psi, u, v, r) and of thrusters F = (F1, F2, F3, F4) (SPEC D16).
+NX, NF = 6, 4
+
+
+def _frozen(arr: np.ndarray) -> np.ndarray:
+    arr = np.array(arr, dtype=float)
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True)
+class USVParams:
+    """Rigid-body parameters of the 3-DOF, four-thruster USV (SPEC §1.2, §1.3, §1.7).
+
+    Attributes
+    ----------
+    m : float
+        Mass [kg] (> 0).
+    Izz : float
+        Yaw moment of inertia [kg m^2] (> 0).
+    d_u, d_v, d_r : float
+        Linear damping, positive coefficients d_u = -X_u [N s/m], d_v = -Y_v [N s/m],
+        d_r = -N_r [N m s] (> 0).
+    L_hull, W_hull : float
+        Hull length and width [m] (> 0); the lever arms of the thrusters (SPEC D16).
+    d_vr, d_rv : float
+        Optional off-diagonal damping -Y_r and -N_v (default 0, SPEC §1.2).
+    """
+
+    m: float
+    Izz: float
+    d_u: float
+    d_v: float
+    d_r: float
+    L_hull: float
+    W_hull: float
+    d_vr: float = 0.0
+    d_rv: float = 0.0
+
+    def __post_init__(self):
+        for name in ("m", "Izz", "d_u", "d_v", "d_r", "L_hull", "W_hull"):
+            object.__setattr__(self, name, check_positive(name, getattr(self, name)))
+        for name in ("d_vr", "d_rv"):
+            object.__setattr__(self, name, check_finite(name, getattr(self, name)))
+
+    @property
+    def M(self) -> np.ndarray:
+        """Rigid-body inertia matrix diag(m, m, Izz) (x_g = y_g = 0, no added mass)."""
+        return np.diag([self.m, self.m, self.Izz])
+
+    @property
+    def D(self) -> np.ndarray:
+        """Linear damping matrix (positive definite diagonal plus optional coupling)."""
+        return np.array(
+            [[self.d_u, 0.0, 0.0], [0.0, self.d_v, self.d_vr], [0.0, self.d_rv, self.d_r]]
+        )
+
+    @property
+    def r_A(self) -> float:
+        """Ego radius 1/2 sqrt(L^2 + W^2) [m], the circle that covers the hull (SPEC D12)."""
+        return 0.5 * float(np.hypot(self.L_hull, self.W_hull))
+
+
+@dataclass(frozen=True)
+class NoiseParams:
+    """Thruster-channel disturbance and measurement noise (SPEC D8, D9).
+
+    Attributes
+    ----------
+    d_mean : (4,) array
+        Mean of the thruster-channel disturbance d [N] (paper: -7.5 on every thruster).
+    W_d : (4, 4) array
+        Covariance of d [N^2] (paper: variance 0.1 on every thruster), symmetric PSD.
+    R_v : (6, 6) array
+        Measurement-noise covariance of y = x + v, symmetric PSD.
+    """
+
+    d_mean: np.ndarray
+    W_d: np.ndarray
+    R_v: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "d_mean", _frozen(as_array("d_mean", self.d_mean, (NF,))))
+        object.__setattr__(self, "W_d", _frozen(check_psd("W_d", self.W_d, NF)))
+        object.__setattr__(self, "R_v", _frozen(check_psd("R_v", self.R_v, NX)))
+
+
+@dataclass(frozen=True)
+class EstimatorParams:
+    """EKF and disturbance-observer settings (SPEC D7, D8).
+
+    Attributes
+    ----------
+    tau_dob : float
+        Time constant of the disturbance observer [s] (> 0); gain L_dob = (1/tau) pinv(B^d_c).
+    q_floor : float
+        Small diagonal added to the EKF process noise Q_w = B^d W_d B^dT + q_floor I (>= 0).
+    """
+
+    tau_dob: float = 0.5
+    q_floor: float = 1e-6
+
+    def __post_init__(self):
+        object.__setattr__(self, "tau_dob", check_positive("tau_dob", self.tau_dob))
+        object.__setattr__(self, "q_floor", check_nonnegative("q_floor", self.q_floor))
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Settings of the SQP-MPC (SPEC §2.3, D5, D17).
+
+    Attributes
+    ----------
+    N : int
+        Prediction horizon in steps (>= 1).
+    Ts : float
+        Sampling time [s] (> 0; paper 0.1 s).
+    Q : (6,) array
+        Diagonal stage weight on the state error (>= 0).
+    R : (4,) array
+        Diagonal weight on the thrust increments dF (> 0).
+    F_max : float
+        Nominal thrust bound |F_i| <= F_max [N] (> 0).
+    eps : float
+        Violation probability of each chance constraint, 0 < eps < 1 (paper 0.1).
+    max_iter : int
+        Maximum SQP iterations per control step (>= 1).
+    tol : float
+        SQP stops when max |U - U_bar| < tol [N] (> 0).
+    trust_region : float
+        Half-width of the box |U - U_bar| <= trust_region [N] (> 0).
+    terminal_eps : float
+        Young coefficient of the scaled Riccati terminal weight (SPEC §7.2, (59a)); 0 gives the
+        plain DARE (>= 0).
+    """
+
+    N: int = 15
+    Ts: float = 0.1
+    Q: np.ndarray = field(default_factory=lambda: np.array([10.0, 10.0, 5.0, 10.0, 30.0, 0.1]))
+    R: np.ndarray = field(default_factory=lambda: np.full(NF, 6.0))
+    F_max: float = 30.0
+    eps: float = 0.1
+    max_iter: int = 3
+    tol: float = 1e-3
+    trust_region: float = 10.0
+    terminal_eps: float = 0.0
+
+    def __post_init__(self):
+        if isinstance(self.N, bool) or not isinstance(self.N, (int, np.integer)) or self.N < 1:
+            raise ValueError(f"N must be an integer >= 1, got {self.N!r}")
+        if (
+            isinstance(self.max_iter, bool)
+            or not isinstance(self.max_iter, (int, np.integer))
+            or self.max_iter < 1
+        ):
+            raise ValueError(f"max_iter must be an integer >= 1, got {self.max_iter!r}")
+        object.__setattr__(self, "N", int(self.N))
+        object.__setattr__(self, "max_iter", int(self.max_iter))
+        object.__setattr__(self, "Ts", check_positive("Ts", self.Ts))
+        Q = as_array("Q", self.Q, (NX,))
+        if np.any(Q < 0):
+            raise ValueError("Q must be >= 0 element-wise")
+        R = as_array("R", self.R, (NF,))
+        if np.any(R <= 0):
+            raise ValueError("R must be > 0 element-wise")
+        object.__setattr__(self, "Q", _frozen(Q))
+        object.__setattr__(self, "R", _frozen(R))
+        object.__setattr__(self, "F_max", check_positive("F_max", self.F_max))
+        object.__setattr__(self, "eps", check_eps("eps", self.eps))
+        object.__setattr__(self, "tol", check_positive("tol", self.tol))
+        object.__setattr__(self, "trust_region", check_positive("trust_region", self.trust_region))
+        object.__setattr__(self, "terminal_eps", check_nonnegative("terminal_eps", self.terminal_eps))

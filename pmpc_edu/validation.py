@@ -1,0 +1,95 @@
+"""Argument checks shared by every module.
+
+Each check raises a :class:`ValueError` that names the offending argument and the accepted range,
+so a wrong input is reported where it enters the toolkit, never silently clipped.
+"""
+
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+
+__all__ = [
+    "as_array",
+    "check_eps",
+    "check_finite",
+    "check_positive",
+    "check_psd",
+    "check_nonnegative",
+]
+
+
+def check_finite(name: str, value) -> float:
+    """Return ``value`` as a float; raise if it is not a finite real number."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a finite real number, got {value!r}")
+    value = float(value)
+    if not np.isfinite(value):
+        raise ValueError(f"{name} must be a finite real number, got {value!r}")
+    return value
+
+
+def check_positive(name: str, value) -> float:
+    """Return ``value`` as a float; raise unless it is finite and > 0."""
+    value = check_finite(name, value)
+    if value <= 0.0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+    return value
+
+
+def check_nonnegative(name: str, value) -> float:
+    """Return ``value`` as a float; raise unless it is finite and >= 0."""
+    value = check_finite(name, value)
+    if value < 0.0:
+        raise ValueError(f"{name} must be >= 0, got {value!r}")
+    return value
+
+
+def check_eps(name: str, eps) -> float:
+    """Return a violation probability; raise unless 0 < eps < 1."""
+    eps = check_finite(name, eps)
+    if not 0.0 < eps < 1.0:
+        raise ValueError(f"{name} must lie in the open interval (0, 1), got {eps!r}")
+    return eps
+
+
+def as_array(name: str, value, shape: tuple | None = None, *, finite: bool = True) -> np.ndarray:
+    """Convert ``value`` to a float array of the given ``shape`` (``None`` entries are free).
+
+    Raises
+    ------
+    ValueError
+        If the value is not numeric, has the wrong shape, or holds non-finite numbers.
+    """
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a numeric array, got {value!r}") from exc
+    if shape is not None:
+        ok = arr.ndim == len(shape) and all(
+            s is None or s == a for s, a in zip(shape, arr.shape, strict=True)
+        )
+        if not ok:
+            want = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ")"
+            raise ValueError(f"{name} must have shape {want}, got {arr.shape}")
+    if finite and not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must hold finite numbers only")
+    return arr
+
+
+def check_psd(name: str, value, n: int | None = None, *, tol: float = 1e-9) -> np.ndarray:
+    """Return a symmetric positive semidefinite matrix; raise if it is not one.
+
+    Symmetry is checked to a relative tolerance ``tol`` and the smallest eigenvalue must be
+    >= ``-tol`` times the largest magnitude.
+    """
+    mat = as_array(name, value, (n, n) if n is not None else (None, None))
+    if mat.shape[0] != mat.shape[1]:
+        raise ValueError(f"{name} must be a square matrix, got shape {mat.shape}")
+    scale = max(1.0, float(np.max(np.abs(mat)))) if mat.size else 1.0
+    if not np.allclose(mat, mat.T, atol=tol * scale, rtol=0.0):
+        raise ValueError(f"{name} must be symmetric")
+    if mat.size and np.linalg.eigvalsh(0.5 * (mat + mat.T)).min() < -tol * scale:
+        raise ValueError(f"{name} must be positive semidefinite (smallest eigenvalue < 0)")
+    return 0.5 * (mat + mat.T)
