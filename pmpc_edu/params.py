@@ -194,4 +194,5 @@ class MPCConfig:
         object.__setattr__(self, "eps", check_eps("eps", self.eps))
         object.__setattr__(self, "tol", check_positive("tol", self.tol))
         object.__setattr__(self, "trust_region", check_positive("trust_region", self.trust_region))
-        object.__setattr__(self, "terminal_eps", check_nonnegative("terminal_eps", self.terminal_eps))
+        terminal_eps = check_nonnegative("terminal_eps", self.terminal_eps)
+        object.__setattr__(self, "terminal_eps", terminal_eps)
