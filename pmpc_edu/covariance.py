@@ -1,0 +1,284 @@
+r"""Covariance propagation along a linearised horizon (SPEC D6, §5.2; paper Eq. (31) reconstructed).
+
+The controller works on the dF-augmented state :math:`\xi = (x, F_{prev}) \in \mathbb R^{10}` with
+input :math:`\Delta F \in \mathbb R^4` (SPEC D5). Around the nominal plan the error
+:math:`\tilde\xi_k = \xi_k - \bar\xi_k` is fed back by an ancillary gain,
+:math:`\Delta F_k = \bar{\Delta F}_k + K_k\tilde\xi_k` (sign convention of D6:
+:math:`\Delta F = K\xi`, so :math:`K = -G` for python-control's :math:`u = -Gx`), and obeys
+
+.. math::
+
+    \tilde\xi_{k+1} = (A_k + B_k K_k)\,\tilde\xi_k + B^d_k\, w_k,\qquad w_k \sim (0, W_d),
+
+whence the covariance recursion (paper Eq. (31), reconstructed)
+
+.. math::
+
+    \Sigma_{k+1} = (A_k + B_kK_k)\,\Sigma_k\,(A_k + B_kK_k)^T + B^d_k W_d B^{dT}_k.
+
+The bounded input is the thrust
+:math:`F_k = F_{k-1} + \Delta F_k = \bar F_k + (E_F + K_k)\tilde\xi_k`
+with :math:`E_F = [0_{4\times6}\ I_4]`, so its covariance is
+:math:`\Sigma^u_k = (E_F + K_k)\Sigma_k(E_F + K_k)^T` (D6), not :math:`K_k\Sigma_kK_k^T`.
+
+Shapes: ``A_aug`` (N, n, n), ``B_aug`` (N, n, m), ``K_anc`` (N, m, n), ``Sigma`` (N+1, n, n).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .params import NF, NX
+from .validation import as_array, check_psd
+
+__all__ = [
+    "ancillary_gains",
+    "propagate_covariance",
+    "initial_covariance",
+    "thrust_covariance",
+    "increment_covariance",
+    "covariance_cost",
+    "disturbance_input_aug",
+]
+
+
+def _sym(M: np.ndarray) -> np.ndarray:
+    return 0.5 * (M + np.swapaxes(M, -1, -2))
+
+
+def _horizon(A_aug, B_aug):
+    A = as_array("A_aug", A_aug, (None, None, None))
+    N, n = A.shape[0], A.shape[1]
+    if A.shape[2] != n or N < 1:
+        raise ValueError(f"A_aug must have shape (N, n, n) with N >= 1, got {A.shape}")
+    B = as_array("B_aug", B_aug, (N, n, None))
+    return A, B
+
+
+def _gains(K_anc, N: int, m: int, n: int) -> np.ndarray:
+    return as_array("K_anc", K_anc, (N, m, n))
+
+
+def _check_pd(name: str, value, n: int) -> np.ndarray:
+    M = check_psd(name, value, n)
+    if np.linalg.eigvalsh(M).min() <= 0.0:
+        raise ValueError(f"{name} must be positive definite (smallest eigenvalue <= 0)")
+    return M
+
+
+def ancillary_gains(A_aug, B_aug, Q_xi, R, P_f):
+    r"""Time-varying LQ ancillary gains by a backward Riccati recursion (SPEC D6).
+
+    .. math::
+
+        P_N = P_f,\quad
+        K_k = -(R + B_k^TP_{k+1}B_k)^{-1}B_k^TP_{k+1}A_k,\quad
+        P_k = Q_\xi + A_k^TP_{k+1}(A_k + B_kK_k).
+
+    Sign convention: :math:`\Delta F = K\tilde\xi` (python-control's ``dlqr`` returns :math:`G`
+    for :math:`u = -Gx`, so :math:`K = -G`).
+
+    Parameters
+    ----------
+    A_aug : (N, n, n) array
+    B_aug : (N, n, m) array
+    Q_xi : (n, n) array
+        Stage weight on the augmented state, symmetric PSD (D5, D6: blkdiag(Q, 0)).
+    R : (m, m) array
+        Weight on dF, symmetric positive definite.
+    P_f : (n, n) array
+        Terminal weight, symmetric PSD (e.g. from :func:`pmpc_edu.terminal.terminal_weight`).
+
+    Returns
+    -------
+    K_anc : (N, m, n) array
+    P : (N+1, n, n) array
+        Cost-to-go matrices, ``P[N] = P_f``, each symmetric.
+    """
+    A, B = _horizon(A_aug, B_aug)
+    N, n, m = B.shape
+    Q_xi = check_psd("Q_xi", Q_xi, n)
+    R = _check_pd("R", R, m)
+    P = np.empty((N + 1, n, n))
+    P[N] = check_psd("P_f", P_f, n)
+    K = np.empty((N, m, n))
+    for k in range(N - 1, -1, -1):
+        BtP = B[k].T @ P[k + 1]
+        K[k] = -np.linalg.solve(R + BtP @ B[k], BtP @ A[k])
+        P[k] = _sym(Q_xi + A[k].T @ P[k + 1] @ (A[k] + B[k] @ K[k]))
+    return K, P
+
+
+def propagate_covariance(A_aug, B_aug, K_anc, Sigma0, Bd_aug, W_d) -> np.ndarray:
+    r"""Closed-loop covariance along the horizon (paper Eq. (31) reconstructed, SPEC D6).
+
+    .. math::
+
+        \Sigma_{k+1} = (A_k + B_kK_k)\Sigma_k(A_k + B_kK_k)^T + B^d_kW_dB^{dT}_k,
+        \qquad \Sigma_0 = \texttt{Sigma0},
+
+    symmetrised after each step.
+
+    Parameters
+    ----------
+    A_aug : (N, n, n) array
+    B_aug : (N, n, m) array
+    K_anc : (N, m, n) array
+        Ancillary gains (dF = K xi).
+    Sigma0 : (n, n) array
+        Initial covariance, symmetric PSD (e.g. :func:`initial_covariance`).
+    Bd_aug : (N, n, q) or (n, q) array
+        Disturbance input matrix per stage, or one for all stages.
+    W_d : (q, q) array
+        Disturbance covariance, symmetric PSD.
+
+    Returns
+    -------
+    Sigma : (N+1, n, n) array
+    """
+    A, B = _horizon(A_aug, B_aug)
+    N, n, m = B.shape
+    K = _gains(K_anc, N, m, n)
+    Sigma0 = check_psd("Sigma0", Sigma0, n)
+    Bd = as_array("Bd_aug", Bd_aug)
+    if Bd.ndim == 2:
+        Bd = np.broadcast_to(Bd, (N,) + Bd.shape)
+    if Bd.ndim != 3 or Bd.shape[:2] != (N, n):
+        raise ValueError(f"Bd_aug must have shape ({N}, {n}, q) or ({n}, q), got {Bd.shape}")
+    W_d = check_psd("W_d", W_d, Bd.shape[2])
+    Phi = A + B @ K
+    G = _sym(np.einsum("kiq,qr,kjr->kij", Bd, W_d, Bd))
+    Sigma = np.empty((N + 1, n, n))
+    Sigma[0] = Sigma0
+    for k in range(N):
+        Sigma[k + 1] = _sym(Phi[k] @ Sigma[k] @ Phi[k].T + G[k])
+    return Sigma
+
+
+def initial_covariance(P_hat, nF: int = NF) -> np.ndarray:
+    r"""Initial augmented covariance :math:`\Sigma^\xi_0 = \mathrm{blkdiag}(\hat P, 0_{nF})` (D6).
+
+    The previous thrust is known exactly, so its block is zero.
+
+    Parameters
+    ----------
+    P_hat : (nx, nx) array
+        EKF posterior covariance, symmetric PSD.
+    nF : int
+        Number of thrusters (>= 1).
+
+    Returns
+    -------
+    Sigma0 : (nx + nF, nx + nF) array
+    """
+    if isinstance(nF, bool) or not isinstance(nF, (int, np.integer)) or nF < 1:
+        raise ValueError(f"nF must be an integer >= 1, got {nF!r}")
+    P_hat = check_psd("P_hat", P_hat)
+    nx = P_hat.shape[0]
+    Sigma0 = np.zeros((nx + nF, nx + nF))
+    Sigma0[:nx, :nx] = P_hat
+    return Sigma0
+
+
+def _stages(Sigma, K_anc):
+    K = as_array("K_anc", K_anc, (None, None, None))
+    N, m, n = K.shape
+    S = as_array("Sigma", Sigma, (None, n, n))
+    if S.shape[0] not in (N, N + 1):
+        raise ValueError(
+            f"Sigma must have shape ({N + 1}, {n}, {n}) or ({N}, {n}, {n}), got {S.shape}"
+        )
+    return S[:N], K
+
+
+def thrust_covariance(Sigma, K_anc, nx: int = NX) -> np.ndarray:
+    r"""Covariance of the thrust :math:`F_k = F_{k-1} + \Delta F_k` (SPEC D6).
+
+    .. math::
+
+        \Sigma^u_k = (E_F + K_k)\,\Sigma_k\,(E_F + K_k)^T,\qquad E_F = [0_{m\times n_x}\ I_m].
+
+    Parameters
+    ----------
+    Sigma : (N+1, n, n) or (N, n, n) array
+        Augmented covariances; only ``Sigma[:N]`` is used.
+    K_anc : (N, m, n) array
+        Ancillary gains, n = nx + m.
+    nx : int
+        Size of the plant state (6).
+
+    Returns
+    -------
+    Sigma_u : (N, m, m) array
+    """
+    S, K = _stages(Sigma, K_anc)
+    m, n = K.shape[1:]
+    if nx + m != n:
+        raise ValueError(f"nx must equal n - m = {n - m} for K_anc of shape {K.shape}, got {nx!r}")
+    C = K.copy()
+    C[:, :, nx:] += np.eye(m)
+    return _sym(np.einsum("kij,kjl,kml->kim", C, S, C))
+
+
+def increment_covariance(Sigma, K_anc) -> np.ndarray:
+    r"""Covariance of the increment :math:`\Delta F_k`: :math:`K_k\Sigma_kK_k^T` (N, m, m).
+
+    Enters the :math:`\mathrm{tr}(R K\Sigma K^T)` term of :math:`J_v` (SPEC §2.2). ``Sigma`` is
+    (N+1, n, n) or (N, n, n); ``Sigma[:N]`` is used.
+    """
+    S, K = _stages(Sigma, K_anc)
+    return _sym(np.einsum("kij,kjl,kml->kim", K, S, K))
+
+
+def covariance_cost(Sigma, K_anc, Q_xi, R, P_f) -> float:
+    r"""Covariance cost :math:`J_v` (SPEC §2.2, D6):
+
+    .. math::
+
+        J_v = \sum_{k=0}^{N-1}\Big(\mathrm{tr}(Q_\xi\Sigma_k)
+              + \mathrm{tr}(R\,K_k\Sigma_kK_k^T)\Big) + \mathrm{tr}(P_f\Sigma_N).
+
+    It is constant in the decision variables of the convex subproblem (reported, not optimised).
+
+    Parameters
+    ----------
+    Sigma : (N+1, n, n) array
+    K_anc : (N, m, n) array
+    Q_xi : (n, n) array
+    R : (m, m) array
+    P_f : (n, n) array
+    """
+    K = as_array("K_anc", K_anc, (None, None, None))
+    N, m, n = K.shape
+    S = as_array("Sigma", Sigma, (N + 1, n, n))
+    Q_xi = as_array("Q_xi", Q_xi, (n, n))
+    R = as_array("R", R, (m, m))
+    P_f = as_array("P_f", P_f, (n, n))
+    stage = np.einsum("ij,kji->", Q_xi, S[:N])
+    incr = np.einsum("ij,kjl,klm,kim->", R, K, S[:N], K)
+    return float(stage + incr + np.trace(P_f @ S[N]))
+
+
+def disturbance_input_aug(B_d, nF: int = NF) -> np.ndarray:
+    r"""Augmented disturbance input :math:`B^d_{aug} = [B_d;\ 0_{nF\times q}]` (SPEC §5.2).
+
+    The disturbance is matched, so :math:`B_d` is the discrete input matrix of the RK4 map; it does
+    not act on the stored previous thrust.
+
+    Parameters
+    ----------
+    B_d : (..., nx, q) array
+    nF : int
+        Number of zero rows appended (the F_prev block, 4).
+
+    Returns
+    -------
+    Bd_aug : (..., nx + nF, q) array
+    """
+    if isinstance(nF, bool) or not isinstance(nF, (int, np.integer)) or nF < 1:
+        raise ValueError(f"nF must be an integer >= 1, got {nF!r}")
+    B_d = as_array("B_d", B_d)
+    if B_d.ndim < 2:
+        raise ValueError(f"B_d must have shape (..., nx, q), got {B_d.shape}")
+    pad = np.zeros(B_d.shape[:-2] + (nF, B_d.shape[-1]))
+    return np.concatenate([B_d, pad], axis=-2)
