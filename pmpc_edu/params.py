@@ -156,7 +156,7 @@ class MPCConfig:
         Half-width of the box |U - U_bar| <= trust_region [N] (> 0).
     terminal_eps : float
         Young coefficient of the scaled Riccati terminal weight (SPEC §7.2, (59a)); 0 gives the
-        plain DARE (>= 0).
+        plain DARE, which leaves the unweighted null(T) thrust mode marginal (>= 0; default 0.05).
     """
 
     N: int = 15
@@ -168,7 +168,7 @@ class MPCConfig:
     max_iter: int = 3
     tol: float = 1e-3
     trust_region: float = 10.0
-    terminal_eps: float = 0.0
+    terminal_eps: float = 0.05
 
     def __post_init__(self):
         if isinstance(self.N, bool) or not isinstance(self.N, (int, np.integer)) or self.N < 1:

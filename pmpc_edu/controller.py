@@ -1,0 +1,476 @@
+r"""The probabilistic SQP-MPC of the paper and its "traditional NMPC" baseline (SPEC §2, §3, §9).
+
+One control step (DESIGN.md "Data flow"):
+
+1. roll the nonlinear RK4 model along the nominal plan (the shifted previous plan at the first
+   SQP iteration) -> :math:`\bar X, \bar U`;
+2. linearise the RK4 map exactly along it (SPEC D4) -> :math:`A_k, B_k, c_k`;
+3. propagate the covariance of the dF-augmented state with the ancillary Riccati gains
+   (SPEC D6, paper Eq. (31) reconstructed) -> :math:`\Sigma^\xi_k, \Sigma^u_k`;
+4. tighten every constraint row by :math:`\kappa(\varepsilon)\sqrt{h^T\Sigma h}` (Cantelli by
+   default, paper Eqs. (16)-(21));
+5. linearise the obstacle terms about :math:`\bar X` (SPEC D11);
+6. write the parameters of the compiled cvxpy problem and solve it with Clarabel;
+7. stop when :math:`\max|U - \bar U| <` ``tol`` or after ``max_iter`` iterations.
+
+The traditional NMPC (``mode="traditional"``, SPEC §8, D10) is the same controller with no
+disturbance estimate, no covariance terms, no tightening and no input bounds.
+
+Solver outcomes are data. A failed or inaccurate solve at SQP iteration i > 0 keeps the last
+successful iterate (status ``"sqp_partial"``); at the first iteration the controller falls back
+to the shifted previous plan, or to the LQ law when there is none, clipped to the stage-0
+tightened box (unclipped for the traditional controller). Either way ``fallback=True`` and the
+status says why.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cvxpy as cp
+import numpy as np
+
+from . import obstacles as obs
+from .covariance import (
+    ancillary_gains,
+    covariance_cost,
+    disturbance_input_aug,
+    initial_covariance,
+    propagate_covariance,
+    thrust_covariance,
+)
+from .discretize import augment, rk4_linearise, rk4_step
+from .params import NF, NX
+from .reference import wrap_angle
+from .subproblem import OBSTACLE_FORMS, Subproblem
+from .terminal import terminal_weight
+from .tightening import Cantelli, NoTightening, Tightening
+from .validation import as_array, check_eps, check_psd
+
+__all__ = ["ProbabilisticNMPC", "StepResult", "MODES"]
+
+MODES = ("probabilistic", "traditional")
+_OK = {"optimal"}
+_INACCURATE = {"optimal_inaccurate"}
+
+
+@dataclass
+class StepResult:
+    """Outcome of one control step (SPEC D16 names; times in seconds).
+
+    Attributes
+    ----------
+    F : (4,) array
+        Thrust to apply now.
+    X : (N+1, 6) array
+        Planned mean states (the linear prediction of the last subproblem).
+    U : (N, 4) array
+        Planned thrusts. ``dU`` (N, 4): planned increments.
+    Sigma_x : (N+1, 6, 6) array
+        Predicted state covariances (zeros for the traditional controller).
+    Sigma_u : (N, 4, 4) array
+        Predicted thrust covariances (SPEC D6).
+    margins_u : (N, 4) array
+        Tightening of the thrust box per stage, kappa sqrt(Sigma_u_jj).
+    margins_x : (N, n_s) array
+        Tightening of the state rows at stages 1..N.
+    status : str
+        ``"converged"``, ``"max_iter"``, ``"sqp_partial"`` or ``"fallback_*"``.
+    solver_status : str
+        Clarabel's status of the last solve (cvxpy's name), or the exception text.
+    iterations : int
+        SQP iterations attempted.
+    solve_time : float
+        Sum of the solver's own times over the iterations [s].
+    wall_time : float
+        Wall time of the whole step [s].
+    fallback : bool
+    cost : float
+        Optimal value of the last subproblem (up to the constant reference terms).
+    cov_cost : float
+        J_v = sum tr(Q Sigma) + tr(R K Sigma K') + tr(P_f Sigma_N), a constant of the subproblem.
+    obstacle_active : (n_o,) bool array
+        Which obstacles the VO test activated (``penalty``) or were constrained.
+    step_norms : list of float
+        max |U - U_bar| per SQP iteration.
+    """
+
+    F: np.ndarray
+    X: np.ndarray
+    U: np.ndarray
+    dU: np.ndarray
+    Sigma_x: np.ndarray
+    Sigma_u: np.ndarray
+    margins_u: np.ndarray
+    margins_x: np.ndarray
+    status: str
+    solver_status: str
+    iterations: int
+    solve_time: float
+    wall_time: float
+    fallback: bool
+    cost: float = float("nan")
+    cov_cost: float = 0.0
+    obstacle_active: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    step_norms: list = field(default_factory=list)
+
+
+class ProbabilisticNMPC:
+    """SQP-MPC over one compiled cvxpy problem, solved by Clarabel.
+
+    Parameters
+    ----------
+    scenario : pmpc_edu.scenarios.Scenario
+        Vehicle, noise, MPC settings, reference, obstacles and state constraints.
+    tightening : Tightening
+        Chance-constraint formulation (default :class:`Cantelli`, the paper's); swapping it,
+        or ``eps``, only changes parameter values.
+    mode : {"probabilistic", "traditional"}
+    obstacles : {"penalty", "halfplane", "chance"}
+        Obstacle formulation (SPEC D11).
+    eps : float or None
+        Violation probability (default: ``scenario.mpc.eps``).
+    max_obstacles : int or None
+        Number of obstacle slots (default: the scenario's obstacles, at least 1 if it has any).
+    max_iter : int or None
+        SQP iterations per step (default: ``scenario.mpc.max_iter``).
+    """
+
+    def __init__(
+        self,
+        scenario,
+        tightening: Tightening | None = None,
+        *,
+        mode: str = "probabilistic",
+        obstacles: str = "penalty",
+        eps: float | None = None,
+        max_obstacles: int | None = None,
+        max_iter: int | None = None,
+        solver_options: dict | None = None,
+    ):
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        if obstacles not in OBSTACLE_FORMS:
+            raise ValueError(f"obstacles must be one of {OBSTACLE_FORMS}, got {obstacles!r}")
+        self.scenario = scenario
+        self.mode = mode
+        self.probabilistic = mode == "probabilistic"
+        if tightening is None:
+            tightening = Cantelli() if self.probabilistic else NoTightening()
+        if not isinstance(tightening, Tightening):
+            raise ValueError(f"tightening must be a Tightening instance, got {tightening!r}")
+        self.tightening = tightening if self.probabilistic else NoTightening()
+        self.eps = check_eps("eps", scenario.mpc.eps if eps is None else eps)
+        self.max_iter = scenario.mpc.max_iter if max_iter is None else int(max_iter)
+        if self.max_iter < 1:
+            raise ValueError(f"max_iter must be >= 1, got {max_iter!r}")
+        self.obstacle_form = obstacles
+        self.obstacles = tuple(scenario.obstacles)
+        n_obs = len(self.obstacles) if max_obstacles is None else int(max_obstacles)
+        if n_obs < len(self.obstacles):
+            raise ValueError(
+                f"max_obstacles must be >= the scenario's {len(self.obstacles)} obstacles"
+            )
+        self.solver_options = dict(solver_options or {})
+        cfg = scenario.mpc
+        self.N, self.Ts = cfg.N, cfg.Ts
+        self.p = scenario.usv
+        self.Q_xi = np.diag(np.concatenate([cfg.Q, np.zeros(NF)]))
+        self.R = np.diag(cfg.R)
+        self.P_f, self.K_lqg = self._terminal()
+        rows = tuple(scenario.state_constraints)
+        self.H_state = np.array([r.h for r in rows]) if rows else None
+        self.b_state = np.array([r.upper for r in rows]) if rows else np.zeros(0)
+        self.sub = Subproblem.build(
+            self.N,
+            cfg.Q,
+            cfg.R,
+            self.P_f,
+            H_state=self.H_state,
+            n_obs=n_obs,
+            obstacle_form=obstacles,
+            input_bounds=self.probabilistic,
+        )
+        self.Bd_aug_const = None
+        self.reset()
+
+    # ------------------------------------------------------------------ set-up
+    def _terminal(self):
+        """Terminal weight P_f and LQ gain on the linearisation at the reference (SPEC §7)."""
+        x_ref = np.zeros(NX)
+        x_ref[2] = self.scenario.reference.heading
+        _, A_d, B_d = rk4_linearise(x_ref[None], np.zeros((1, NF)), self.p, self.Ts)
+        A_aug, B_aug = augment(A_d[0], B_d[0])
+        return terminal_weight(A_aug, B_aug, self.Q_xi, self.R, self.scenario.mpc.terminal_eps)
+
+    def reset(self) -> None:
+        """Forget the warm start (previous plan) and the previous thrust."""
+        self.F_prev = np.asarray(self.scenario.F0, float).copy()
+        self.U_prev: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ pieces
+    def _reference(self, t: float, psi_now: float, d_hat: np.ndarray):
+        """Reference over the horizon with headings unwrapped about the current heading."""
+        ref = np.array(self.scenario.reference.preview(t, self.N, self.Ts), float)
+        ref[:, 2] = psi_now + wrap_angle(ref[:, 2] - psi_now)
+        F_ref = -d_hat  # SPEC D5: F_ref = T^+(C nu + D nu) - d_hat = -d_hat at zero velocity
+        return ref, np.concatenate([ref[-1], F_ref])
+
+    def _rollout(self, x_hat, U, d_hat):
+        """Nonlinear mean prediction with the commanded thrust plus d_hat held (SPEC D4)."""
+        X = np.empty((self.N + 1, NX))
+        X[0] = x_hat
+        for k in range(self.N):
+            X[k + 1] = rk4_step(X[k], U[k] + d_hat, None, self.p, self.Ts)
+        return X
+
+    def _uncertainty(self, A_d, B_d, P_hat):
+        """Covariance along the linearisation and the tightening margins (SPEC D6, §3)."""
+        N = self.N
+        if not self.probabilistic:
+            z = np.zeros
+            return z((N + 1, NX, NX)), z((N, NF, NF)), z((N, NF)), z((N, len(self.b_state))), 0.0
+        A_aug, B_aug = augment(A_d, B_d)
+        K_anc, _ = ancillary_gains(A_aug, B_aug, self.Q_xi, self.R, self.P_f)
+        Sigma = propagate_covariance(
+            A_aug,
+            B_aug,
+            K_anc,
+            initial_covariance(P_hat),
+            disturbance_input_aug(B_d),
+            self.scenario.noise.W_d,
+        )
+        Sigma_u = thrust_covariance(Sigma, K_anc)
+        eye = np.eye(NF)
+        margins_u = self.tightening.margin(eye, Sigma_u, self.eps)
+        Sigma_x = Sigma[:, :NX, :NX]
+        if self.H_state is not None:
+            margins_x = self.tightening.margin(self.H_state, Sigma_x[1:], self.eps)
+        else:
+            margins_x = np.zeros((N, 0))
+        J_v = covariance_cost(Sigma, K_anc, self.Q_xi, self.R, self.P_f)
+        return Sigma_x, Sigma_u, margins_u, margins_x, J_v
+
+    def _obstacle_activation(self, x_hat, t):
+        """VO test and avoided positions at the current estimate (SPEC D11, fixed per step)."""
+        if not self.obstacles:
+            return np.zeros(0, bool), np.zeros((0, 2))
+        psi, u, v = x_hat[2], x_hat[3], x_hat[4]
+        v_A = np.array([u * np.cos(psi) - v * np.sin(psi), u * np.sin(psi) + v * np.cos(psi)])
+        p_avoid, active = obs.avoided_position(x_hat[:2], v_A, self.p.r_A, self.obstacles, t)
+        if self.obstacle_form != "penalty":
+            active = np.ones(len(self.obstacles), bool)
+        return np.asarray(active, bool), np.asarray(p_avoid, float)
+
+    def _obstacle_params(self, X_bar, t, ctx, Sigma_x):
+        """Fill the fixed obstacle slots (normals, offsets) about the nominal X_bar (SPEC D11);
+        records the predicted centres and chance margins in ``ctx`` for the merit."""
+        sub = self.sub
+        if not sub.n_obs:
+            return
+        active, p_avoid = ctx["active"], ctx["p_avoid"]
+        ctx["centres"] = [None] * len(self.obstacles)
+        ctx["obs_margin"] = [0.0] * len(self.obstacles)
+        n_x = np.zeros((sub.n_obs, self.N))
+        n_y = np.zeros_like(n_x)
+        g = np.zeros_like(n_x)
+        p_bar = X_bar[1:, :2]
+        for o, ob in enumerate(self.obstacles):
+            if not active[o]:
+                continue
+            R_o = obs.safety_radius(ob, self.p.r_A)
+            if self.obstacle_form == "penalty":
+                n, gi = obs.penalty_terms(p_bar, p_avoid[o], R_o)
+                w = np.sqrt(ob.gain)
+                n, gi = w * n, w * gi
+            else:
+                centres = obs.predicted_centres(ob, t, self.N, self.Ts)
+                margin = None
+                if self.obstacle_form == "chance":
+                    n0 = obs.unit_normals(p_bar, centres)
+                    kappa = self.tightening.kappa(self.eps)
+                    margin = obs.chance_margin(n0, Sigma_x[1:, :2, :2], kappa)
+                    ctx["obs_margin"][o] = margin
+                ctx["centres"][o] = centres
+                n, gi = obs.halfplane_terms(p_bar, centres, R_o, margin)
+            n_x[o], n_y[o], g[o] = n[:, 0], n[:, 1], gi
+        sub.par["n_x"].value, sub.par["n_y"].value, sub.par["g"].value = n_x, n_y, g
+
+    def _solve(self):
+        """Solve the compiled problem with Clarabel; return (ok, status, solver_time)."""
+        try:
+            self.sub.problem.solve(solver=cp.CLARABEL, **self.solver_options)
+        except cp.error.SolverError as exc:
+            return False, f"SolverError: {exc}", 0.0
+        stats = self.sub.problem.solver_stats
+        t_solve = float(stats.solve_time or 0.0) if stats is not None else 0.0
+        status = str(self.sub.problem.status)
+        ok = status in _OK and self.sub.U.value is not None
+        return ok, status, t_solve
+
+    # ------------------------------------------------------------------ the step
+    def _merit(self, U, X, ctx) -> float:
+        """True cost of a plan along its nonlinear rollout X: the NLP objective with the
+        obstacle penalty evaluated exactly and exact (L1) penalties on the constraint rows."""
+        N, cfg = self.N, self.scenario.mpc
+        e = X[1:N] - ctx["ref"][1:N]
+        e[:, 2] = wrap_angle(e[:, 2])
+        dU = np.diff(np.vstack([self.F_prev, U]), axis=0)
+        xi_err = np.concatenate([X[N], U[N - 1]]) - ctx["xi_ref"]
+        J = np.sum(cfg.Q * e**2) + np.sum(cfg.R * dU**2) + xi_err @ self.P_f @ xi_err
+        w = self.sub.slack_weight
+        p = X[1:, :2]
+        for o, ob in enumerate(self.obstacles):
+            if not ctx["active"][o]:
+                continue
+            R_o = obs.safety_radius(ob, self.p.r_A)
+            if self.obstacle_form == "penalty":
+                dist = np.linalg.norm(p - ctx["p_avoid"][o], axis=1)
+                J += ob.gain * np.sum(np.maximum(0.0, R_o - dist) ** 2)
+            else:
+                dist = np.linalg.norm(p - ctx["centres"][o], axis=1)
+                J += w * np.sum(np.maximum(0.0, R_o + ctx["obs_margin"][o] - dist))
+        if self.sub.n_state_rows:
+            J += w * np.sum(np.maximum(0.0, X[1:] @ self.H_state.T - ctx["x_bound"]))
+        return float(J)
+
+    def _linearise(self, x_hat, U_bar, d_hat, P_hat, t, ctx):
+        """Steps 1-5: rollout, exact RK4 linearisation, covariance, margins, obstacle terms;
+        writes the parameters. Returns (X_bar, unc)."""
+        sub, cfg = self.sub, self.scenario.mpc
+        X_bar = self._rollout(x_hat, U_bar, d_hat)
+        _, A_d, B_d = rk4_linearise(X_bar[:-1], U_bar + d_hat, self.p, self.Ts)
+        c = X_bar[1:] - np.einsum("kij,kj->ki", A_d, X_bar[:-1])
+        c -= np.einsum("kij,kj->ki", B_d, U_bar)
+        sub.set_dynamics(A_d, B_d, c)
+        unc = self._uncertainty(A_d, B_d, P_hat)
+        Sigma_x, _, margins_u, margins_x, _ = unc
+        centre = U_bar
+        if sub.input_bounds:
+            bound = np.maximum(cfg.F_max - margins_u, 0.0)
+            sub.par["u_bound"].value = bound
+            # the trust region is centred on the nominal projected into the new box, so a
+            # margin that grew since the nominal was planned cannot make the QP infeasible
+            centre = np.clip(U_bar, -bound, bound)
+        if sub.n_state_rows:
+            ctx["x_bound"] = self.b_state[None, :] - margins_x
+            sub.par["x_bound"].value = ctx["x_bound"]
+        self._obstacle_params(X_bar, t, ctx, Sigma_x)
+        sub.par["U_bar"].value = centre
+        return X_bar, unc
+
+    def step(self, x_hat, P_hat=None, d_hat=None, t: float = 0.0) -> StepResult:
+        """One control step from the estimate (x_hat, P_hat, d_hat) at time t.
+
+        The SQP is globalised by a trust region on the thrust plan: the first QP step is
+        always taken (one iteration is the real-time iteration of the paper's per-sample
+        solve); later steps are accepted only if they lower the true cost (:meth:`_merit`),
+        the trust region doubling after a full accepted step and halving after a rejection.
+
+        Parameters
+        ----------
+        x_hat : (6,) array
+            Mean state (EKF estimate; the raw measurement for the traditional controller).
+        P_hat : (6, 6) array or None
+            Its covariance (ignored, and may be None, for the traditional controller).
+        d_hat : (4,) array or None
+            Disturbance-mean estimate (forced to 0 for the traditional controller).
+        t : float
+            Time [s] (for the reference preview and the obstacles' predicted positions).
+        """
+        t0 = time.perf_counter()
+        x_hat = as_array("x_hat", x_hat, (NX,))
+        if self.probabilistic:
+            P_hat = check_psd("P_hat", np.zeros((NX, NX)) if P_hat is None else P_hat, NX)
+            d_hat = np.zeros(NF) if d_hat is None else as_array("d_hat", d_hat, (NF,))
+        else:
+            P_hat, d_hat = np.zeros((NX, NX)), np.zeros(NF)
+        N, sub, cfg = self.N, self.sub, self.scenario.mpc
+        ref, xi_ref = self._reference(t, x_hat[2], d_hat)
+        sub.par["x0"].value = x_hat
+        sub.par["F_prev"].value = self.F_prev
+        if N > 1:
+            sub.par["q_ref"].value = ref[1:N] * cfg.Q
+        sub.par["p_ref"].value = self.P_f @ xi_ref
+        if self.U_prev is None:
+            U_bar = np.tile(self.F_prev, (N, 1))
+        else:
+            U_bar = np.vstack([self.U_prev[1:], self.U_prev[-1:]])
+        ctx = {"ref": ref, "xi_ref": xi_ref}
+        ctx["active"], ctx["p_avoid"] = self._obstacle_activation(x_hat, t)
+
+        best, merit_best = None, np.inf
+        trust = cfg.trust_region
+        solve_time, status, solver_status, steps = 0.0, "max_iter", "", []
+        it = 0
+        for it in range(1, self.max_iter + 1):
+            X_bar, unc = self._linearise(x_hat, U_bar, d_hat, P_hat, t, ctx)
+            sub.par["trust"].value = trust
+            ok, solver_status, ts = self._solve()
+            solve_time += ts
+            if not ok:
+                status = "sqp_partial" if best is not None else None
+                break
+            U_new = np.array(sub.U.value)
+            step = float(np.max(np.abs(U_new - U_bar)))
+            steps.append(step)
+            X_new = self._rollout(x_hat, U_new, d_hat)
+            merit = self._merit(U_new, X_new, ctx)
+            if best is None or merit <= merit_best + 1e-12 * abs(merit_best):
+                best = (U_new, np.array(sub.dU.value), X_new, unc, float(sub.problem.value))
+                merit_best = merit
+                U_bar = U_new
+                if step >= 0.99 * trust:
+                    trust = min(2.0 * trust, 8.0 * cfg.trust_region)
+            else:  # rejected: shrink the trust region and re-solve about the same nominal
+                trust = 0.5 * min(trust, step)
+                if it < self.max_iter:
+                    self._linearise(x_hat, U_bar, d_hat, P_hat, t, ctx)
+            if step < cfg.tol or trust < cfg.tol:
+                status = "converged"
+                break
+        if best is None:
+            return self._fallback(x_hat, P_hat, d_hat, xi_ref, solver_status, it,
+                                  solve_time, t0, ctx["active"])
+        U, dU, X, unc, cost = best
+        Sigma_x, Sigma_u, margins_u, margins_x, J_v = unc
+        self.F_prev = U[0].copy()
+        self.U_prev = U
+        return StepResult(
+            F=U[0].copy(), X=X, U=U, dU=dU, Sigma_x=Sigma_x, Sigma_u=Sigma_u,
+            margins_u=margins_u, margins_x=margins_x, status=status,
+            solver_status=solver_status, iterations=it, solve_time=solve_time,
+            wall_time=time.perf_counter() - t0, fallback=status == "sqp_partial", cost=cost,
+            cov_cost=float(J_v), obstacle_active=ctx["active"], step_norms=steps,
+        )
+
+    def _fallback(self, x_hat, P_hat, d_hat, xi_ref, solver_status, it, solve_time, t0, active):
+        """Documented fallback: the shifted previous plan, else the LQ law, clipped to the
+        stage-0 tightened box (unclipped for the traditional controller, SPEC D10)."""
+        N = self.N
+        if self.U_prev is not None:
+            U = np.vstack([self.U_prev[1:], self.U_prev[-1:]])
+            kind = "fallback_shifted"
+        else:  # dF = K_lqg (xi - xi_ref)
+            xi = np.concatenate([x_hat, self.F_prev])
+            err = xi - xi_ref
+            err[2] = wrap_angle(err[2])
+            U = np.tile(self.F_prev + self.K_lqg @ err, (N, 1))
+            kind = "fallback_lqr"
+        X_bar = self._rollout(x_hat, U, d_hat)
+        _, A_d, B_d = rk4_linearise(X_bar[:-1], U + d_hat, self.p, self.Ts)
+        Sigma_x, Sigma_u, margins_u, margins_x, J_v = self._uncertainty(A_d, B_d, P_hat)
+        if self.probabilistic:
+            bound = np.maximum(self.scenario.mpc.F_max - margins_u, 0.0)
+            U = np.clip(U, -bound, bound)
+        dU = np.diff(np.vstack([self.F_prev, U]), axis=0)
+        self.F_prev = U[0].copy()
+        self.U_prev = U
+        return StepResult(
+            F=U[0].copy(), X=X_bar, U=U, dU=dU, Sigma_x=Sigma_x, Sigma_u=Sigma_u,
+            margins_u=margins_u, margins_x=margins_x, status=kind,
+            solver_status=solver_status, iterations=it, solve_time=solve_time,
+            wall_time=time.perf_counter() - t0, fallback=True, cov_cost=float(J_v),
+            obstacle_active=active,
+        )

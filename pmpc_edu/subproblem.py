@@ -1,0 +1,178 @@
+r"""The convex subproblem of one SQP iteration, built once in cvxpy with Parameters (DPP).
+
+At every SQP iteration the controller linearises the RK4 prediction model about its nominal plan
+and solves
+
+.. math::
+
+    \min_{\Delta F}\ \sum_{k=1}^{N-1}\|x_k - x^{ref}_k\|_Q^2 + \sum_{k=0}^{N-1}\|\Delta F_k\|_R^2
+    + \|\xi_N - \xi^{ref}_N\|_{P_f}^2 + J_{obs}
+
+subject to :math:`x_0 = \hat x`, :math:`x_{k+1} = A_k x_k + B_k F_k + c_k` (SPEC D4),
+:math:`F_k = F_{k-1} + \Delta F_k` (SPEC D5), the tightened thrust box
+:math:`|F_{k,j}| \le F_{max} - \kappa\sigma^u_{k,j}` (paper Eq. (21), reconstructed), the
+tightened state rows :math:`h_r^T x_k \le b_r - \kappa\sqrt{h_r^T\Sigma^x_k h_r}` (Eq. (20)),
+a trust region :math:`|F_k - \bar F_k| \le \Delta`, and the obstacle terms of SPEC D11.
+
+Everything that changes between steps is a :class:`cvxpy.Parameter`, so the problem is compiled
+once; obstacles use fixed slots (inactive slots have zero weight), so adding obstacles never
+recompiles. The cost is written as quadratic forms of whole variables with **constant** weights
+plus a parameterised linear term for the reference (the smallest problem for cvxpy).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+import scipy.sparse as sp
+
+from .params import NF, NX
+
+__all__ = ["Subproblem", "OBSTACLE_FORMS"]
+
+#: Obstacle formulations (SPEC D11): the paper's soft VO penalty, a hard linearised half-plane
+#: with an exact-penalty slack, and the half-plane tightened by the position covariance.
+OBSTACLE_FORMS = ("penalty", "halfplane", "chance")
+
+
+@dataclass
+class Subproblem:
+    """The parametric QP (cvxpy) and its parameters; built by :meth:`build`.
+
+    Attributes
+    ----------
+    problem : cvxpy.Problem
+    X, U, dU : cvxpy.Variable
+        States (N+1, 6), thrusts (N, 4), increments (N, 4).
+    par : dict[str, cvxpy.Parameter]
+        Every parameter by name (see :meth:`build` for the list and shapes).
+    """
+
+    problem: cp.Problem
+    X: cp.Variable
+    U: cp.Variable
+    dU: cp.Variable
+    slack: cp.Variable | None
+    state_slack: cp.Variable | None
+    par: dict
+    N: int
+    n_state_rows: int
+    n_obs: int
+    obstacle_form: str
+    input_bounds: bool
+    slack_weight: float
+
+    @classmethod
+    def build(
+        cls,
+        N: int,
+        Q: np.ndarray,
+        R: np.ndarray,
+        P_f: np.ndarray,
+        H_state: np.ndarray | None = None,
+        n_obs: int = 0,
+        obstacle_form: str = "penalty",
+        input_bounds: bool = True,
+        slack_weight: float = 1e4,
+    ) -> Subproblem:
+        """Build the problem once.
+
+        Parameters
+        ----------
+        N : int
+            Horizon.
+        Q : (6,) array
+            Diagonal state weight (constant).
+        R : (4,) array
+            Diagonal weight on dF (constant).
+        P_f : (10, 10) array
+            Terminal weight on xi_N - xi_ref (constant, from the Riccati terminal ingredient).
+        H_state : (n_s, 6) array or None
+            Rows h_r of the state constraints h_r^T x_k <= b_k,r, k = 1..N.
+        n_obs : int
+            Number of obstacle slots.
+        obstacle_form : {"penalty", "halfplane", "chance"}
+        input_bounds : bool
+            Impose the (tightened) thrust box (the traditional NMPC has none, SPEC D10).
+        slack_weight : float
+            Exact-penalty weight on the slacks of the half-planes and of the state rows.
+        """
+        if obstacle_form not in OBSTACLE_FORMS:
+            raise ValueError(
+                f"obstacle_form must be one of {OBSTACLE_FORMS}, got {obstacle_form!r}"
+            )
+        X = cp.Variable((N + 1, NX), name="X")
+        U = cp.Variable((N, NF), name="U")
+        dU = cp.Variable((N, NF), name="dU")
+        par = {
+            "x0": cp.Parameter(NX, name="x0"),
+            "F_prev": cp.Parameter(NF, name="F_prev"),
+            "A": [cp.Parameter((NX, NX), name=f"A{k}") for k in range(N)],
+            "B": [cp.Parameter((NX, NF), name=f"B{k}") for k in range(N)],
+            "c": cp.Parameter((N, NX), name="c"),
+            "q_ref": cp.Parameter((N - 1, NX), name="q_ref") if N > 1 else None,
+            "p_ref": cp.Parameter(NX + NF, name="p_ref"),
+            "U_bar": cp.Parameter((N, NF), name="U_bar"),
+            "trust": cp.Parameter(nonneg=True, name="trust"),
+        }
+        cons = [X[0] == par["x0"], U[0] == par["F_prev"] + dU[0]]
+        if N > 1:
+            cons.append(U[1:] == U[:-1] + dU[1:])
+        for k in range(N):  # x_{k+1} = A_k x_k + B_k F_k + c_k  (SPEC D4)
+            cons.append(X[k + 1] == par["A"][k] @ X[k] + par["B"][k] @ U[k] + par["c"][k])
+        cons += [U - par["U_bar"] <= par["trust"], par["U_bar"] - U <= par["trust"]]
+        if input_bounds:  # |F_kj| <= F_max - margin_kj  (paper Eq. (21), reconstructed)
+            par["u_bound"] = cp.Parameter((N, NF), name="u_bound")
+            cons += [U <= par["u_bound"], -U <= par["u_bound"]]
+        Qd = np.asarray(Q, float)
+        cost = cp.quad_form(cp.vec(dU, order="C"), sp.diags(np.tile(R, N)))
+        n_s = 0 if H_state is None else int(np.asarray(H_state).shape[0])
+        state_slack = None
+        if n_s:  # h_r^T x_k <= b_kr - margin_kr + s_kr  (paper Eq. (20), reconstructed)
+            # An exact (L1) penalty: the rows hold whenever they can; a realised state that the
+            # noise pushed beyond the bound makes the subproblem feasible, not infeasible.
+            par["x_bound"] = cp.Parameter((N, n_s), name="x_bound")
+            state_slack = cp.Variable((N, n_s), nonneg=True, name="state_slack")
+            cons.append(X[1:] @ np.asarray(H_state, float).T <= par["x_bound"] + state_slack)
+            cost += slack_weight * cp.sum(state_slack)
+        if N > 1:  # sum_k ||x_k - x_ref_k||_Q^2 up to a constant: x'Qx - 2 (Q x_ref)'x
+            cost += cp.quad_form(cp.vec(X[1:N], order="C"), sp.diags(np.tile(Qd, N - 1)))
+            cost -= 2 * cp.sum(cp.multiply(par["q_ref"], X[1:N]))
+        xi_N = cp.hstack([X[N], U[N - 1]])  # terminal (SPEC D5): xi_N = (x_N, F_{N-1})
+        cost += cp.quad_form(xi_N, 0.5 * (P_f + P_f.T)) - 2 * par["p_ref"] @ xi_N
+
+        slack = None
+        if n_obs:
+            par["n_x"] = cp.Parameter((n_obs, N), name="n_x")
+            par["n_y"] = cp.Parameter((n_obs, N), name="n_y")
+            par["g"] = cp.Parameter((n_obs, N), name="g")
+            lin = [
+                cp.multiply(par["n_x"][o], X[1:, 0]) + cp.multiply(par["n_y"][o], X[1:, 1])
+                for o in range(n_obs)
+            ]
+            if obstacle_form == "penalty":  # sum_o a_o K_o sum_i max(0, R_o - n'(p - p_A))^2
+                for o in range(n_obs):  # n, g carry the factor sqrt(a_o K_o)
+                    cost += cp.sum_squares(cp.pos(par["g"][o] - lin[o]))
+            else:  # n_i'p_i >= g_i - s_i, s >= 0, exact penalty on s (SPEC D11)
+                slack = cp.Variable((n_obs, N), nonneg=True, name="slack")
+                cons += [lin[o] >= par["g"][o] - slack[o] for o in range(n_obs)]
+                cost += slack_weight * cp.sum(slack)
+
+        problem = cp.Problem(cp.Minimize(cost), cons)
+        if not problem.is_dcp(dpp=True):  # pragma: no cover - a build error, not user input
+            raise RuntimeError("the MPC subproblem is not DPP")
+        return cls(problem, X, U, dU, slack, state_slack, par, N, n_s, n_obs, obstacle_form,
+                   input_bounds, slack_weight)
+
+    def set_dynamics(self, A: np.ndarray, B: np.ndarray, c: np.ndarray) -> None:
+        """Write A (N, 6, 6), B (N, 6, 4), c (N, 6) into their parameters."""
+        for k in range(self.N):
+            self.par["A"][k].value = A[k]
+            self.par["B"][k].value = B[k]
+        self.par["c"].value = c
+
+    def parameters(self) -> list[cp.Parameter]:
+        """All parameters, flat."""
+        return list(self.problem.parameters())

@@ -1,0 +1,177 @@
+"""The SQP-MPC: DPP and compiled once, tightening swaps, the CasADi/IPOPT cross-check,
+the fallback path and the traditional baseline (issue: controller)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from pmpc_edu.controller import ProbabilisticNMPC
+from pmpc_edu.scenarios import load
+from pmpc_edu.tightening import Cantelli, Gaussian, NoTightening, VysochanskijPetunin
+
+P_HAT = np.diag([0.05**2, 0.05**2, np.deg2rad(0.5) ** 2, 0.01**2, 0.01**2, np.deg2rad(0.2) ** 2])
+D_HAT = -7.5 * np.ones(4)
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    sc = load("paper")  # only its structure is used; numbers are asserted relative to itself
+    return sc.replace(obstacles=(), mpc=dataclasses.replace(sc.mpc, N=10))
+
+
+def _x(sc):
+    return np.array(sc.x0, float)
+
+
+def test_problem_is_dpp_and_compiled_once(scenario):
+    ctrl = ProbabilisticNMPC(scenario)
+    assert ctrl.sub.problem.is_dcp(dpp=True)
+    ctrl.step(_x(scenario), P_HAT, D_HAT, 0.0)
+    prog = ctrl.sub.problem._cache.param_prog
+    assert prog is not None
+    for tight, eps, t in [(Gaussian(), 0.2, 1.0), (VysochanskijPetunin(), 0.05, 5.0),
+                          (NoTightening(), 0.1, 30.0), (Cantelli(), 0.3, 55.0)]:
+        ctrl.tightening, ctrl.eps = tight, eps
+        res = ctrl.step(_x(scenario), P_HAT, D_HAT, t)
+        assert res.status in ("converged", "max_iter")
+        assert ctrl.sub.problem._cache.param_prog is prog  # no second compilation
+
+
+def test_margins_follow_tightening(scenario):
+    res = {}
+    for tight in (NoTightening(), Gaussian(), Cantelli()):
+        ctrl = ProbabilisticNMPC(scenario, tightening=tight)
+        res[tight.name] = ctrl.step(_x(scenario), P_HAT, D_HAT, 0.0)
+    np.testing.assert_array_equal(res["none"].margins_u, 0.0)
+    sig = np.sqrt(np.einsum("kii->ki", res["cantelli"].Sigma_u))
+    np.testing.assert_allclose(res["cantelli"].margins_u, 3.0 * sig, rtol=1e-9)  # eps = 0.1
+    assert np.all(res["cantelli"].margins_u > res["gaussian"].margins_u)
+    # the plan respects the tightened box at every stage
+    bound = scenario.mpc.F_max - res["cantelli"].margins_u
+    assert np.all(np.abs(res["cantelli"].U) <= bound + 1e-6)
+
+
+def test_step_result_shapes(scenario):
+    ctrl = ProbabilisticNMPC(scenario)
+    r = ctrl.step(_x(scenario), P_HAT, D_HAT, 0.0)
+    N = scenario.mpc.N
+    assert r.F.shape == (4,) and r.X.shape == (N + 1, 6) and r.U.shape == (N, 4)
+    assert r.dU.shape == (N, 4) and r.Sigma_x.shape == (N + 1, 6, 6)
+    assert r.Sigma_u.shape == (N, 4, 4) and r.margins_u.shape == (N, 4)
+    np.testing.assert_allclose(np.cumsum(r.dU, axis=0) + scenario.F0, r.U, atol=1e-6)
+    for S in r.Sigma_x:
+        np.testing.assert_allclose(S, S.T, atol=1e-12)
+        assert np.linalg.eigvalsh(S).min() > -1e-12
+    assert r.cov_cost > 0
+    ctrl.reset()
+    assert ctrl.U_prev is None and np.all(ctrl.F_prev == 0)
+
+
+def test_sqp_matches_ipopt_on_the_deterministic_nlp(scenario):
+    """SQP run to convergence = full nonlinear solve of the same discrete NLP (CasADi+IPOPT)."""
+    nlp = pytest.importorskip("pmpc_edu.nlp")
+    sc = scenario.replace(mpc=dataclasses.replace(scenario.mpc, tol=1e-9, max_iter=60))
+    ctrl = ProbabilisticNMPC(sc, tightening=NoTightening())
+    ipopt = nlp.CasadiNMPC(ctrl, "ipopt")
+    # manoeuvring states: moving, turned away from the path, metres off the line, thrusts
+    # saturating (Gauss-Newton SQP: a state tens of metres away converges too slowly to test)
+    cases = [
+        (3.0, [2.0, -1.0, 0.2, 0.8, -0.2, 0.1], [20.0, 25.0, -5.0, 3.0]),
+        (10.0, [10.0, 9.0, 0.9, 1.2, 0.1, -0.05], [10.0, 12.0, 2.0, -3.0]),
+    ]
+    for t, x, F_prev in cases:
+        x, F_prev = np.array(x), np.array(F_prev)
+        ctrl.reset()
+        ctrl.F_prev = F_prev.copy()
+        res = ctrl.step(x, np.zeros((6, 6)), D_HAT, t)
+        assert res.status == "converged", res.step_norms
+        U_ip, _, stats = ipopt.solve(x, F_prev, D_HAT, t)
+        assert stats["success"]
+        J_sqp = nlp.discrete_cost(ctrl, x, F_prev, D_HAT, t, res.U)
+        J_ip = nlp.discrete_cost(ctrl, x, F_prev, D_HAT, t, U_ip)
+        np.testing.assert_allclose(res.U, U_ip, atol=1e-4)
+        assert abs(J_sqp - J_ip) <= 1e-7 * max(1.0, abs(J_ip))
+
+
+def test_traditional_controller_is_the_baseline(scenario):
+    ctrl = ProbabilisticNMPC(scenario, mode="traditional")
+    assert not ctrl.sub.input_bounds and ctrl.tightening.name == "none"
+    r = ctrl.step(_x(scenario), P_HAT, D_HAT, 0.0)  # P_hat, d_hat are ignored
+    np.testing.assert_array_equal(r.Sigma_u, 0.0)
+    np.testing.assert_array_equal(r.margins_u, 0.0)
+    r2 = ProbabilisticNMPC(scenario, mode="traditional").step(_x(scenario), None, None, 0.0)
+    np.testing.assert_allclose(r.U, r2.U)
+
+
+def test_fallback_when_solver_fails(scenario, monkeypatch):
+    ctrl = ProbabilisticNMPC(scenario)
+    first = ctrl.step(_x(scenario), P_HAT, D_HAT, 0.0)
+    assert not first.fallback
+    import cvxpy as cp
+
+    def boom(*a, **k):
+        raise cp.error.SolverError("forced failure")
+
+    monkeypatch.setattr(ctrl.sub.problem, "solve", boom)
+    r = ctrl.step(first.X[1], P_HAT, D_HAT, 0.1)
+    assert r.fallback and r.status == "fallback_shifted" and "forced failure" in r.solver_status
+    np.testing.assert_allclose(r.F, np.clip(first.U[1], -(30 - r.margins_u[0]),
+                                             30 - r.margins_u[0]))
+    ctrl.reset()
+    r = ctrl.step(_x(scenario), P_HAT, D_HAT, 0.0)
+    assert r.fallback and r.status == "fallback_lqr" and np.all(np.isfinite(r.F))
+    assert np.all(np.abs(r.F) <= 30 - r.margins_u[0] + 1e-12)
+
+
+@pytest.mark.parametrize("options", [{"max_iter": 1}, {"time_limit": 1e-9}])
+def test_fallback_on_solver_limits(scenario, options):
+    """Clarabel stopped by an iteration or time limit: not 'optimal' -> fallback, status kept."""
+    ctrl = ProbabilisticNMPC(scenario, solver_options=options)
+    r = ctrl.step(_x(scenario), P_HAT, D_HAT, 0.0)
+    assert r.fallback and r.status == "fallback_lqr"
+    assert r.solver_status in ("user_limit", "optimal_inaccurate", "infeasible_inaccurate",
+                               "unbounded_inaccurate") or r.solver_status.startswith("SolverError")
+    assert np.all(np.isfinite(r.F)) and np.all(np.abs(r.F) <= 30.0 - r.margins_u[0] + 1e-12)
+
+
+def test_state_rows_are_soft_and_tightened(scenario):
+    """A state row the plan cannot meet is held as closely as it can (exact penalty), not
+    turned into an infeasible subproblem; a reachable row holds with its tightening."""
+    from pmpc_edu.scenarios import StateConstraint
+
+    h = np.zeros(6)
+    h[0] = 1.0
+    ctrl = ProbabilisticNMPC(scenario.replace(state_constraints=(StateConstraint("wall", h,
+                                                                                 -50.0),)))
+    r = ctrl.step(_x(scenario), P_HAT, D_HAT, 0.0)
+    assert not r.fallback and np.all(np.isfinite(r.F))
+    wall = (StateConstraint("wall", h, 0.05),)
+    ctrl = ProbabilisticNMPC(scenario.replace(state_constraints=wall), max_iter=1)
+    x_moving = np.array([0.0, 0.0, np.pi / 4, 0.1, 0.0, 0.0])  # heading for the wall
+    P_small = 1e-4 * np.eye(6)
+    r = ctrl.step(x_moving, P_small, D_HAT, 5.0)  # the reference is at x = 5 m: the row binds
+    assert not r.fallback
+    assert np.all(r.margins_x[:, 0] > 0)
+    # the subproblem's (linearised) prediction meets the tightened row with zero slack
+    X_lin = ctrl.sub.X.value
+    assert np.all(X_lin[1:, 0] <= 0.05 - r.margins_x[:, 0] + 1e-6)
+    assert np.max(ctrl.sub.state_slack.value) < 1e-6
+    free = ProbabilisticNMPC(scenario, max_iter=1).step(x_moving, P_small, D_HAT, 5.0)
+    assert free.X[-1, 0] > 0.05 - r.margins_x[-1, 0]  # without the row the plan crosses it
+
+
+def test_bad_arguments(scenario):
+    with pytest.raises(ValueError, match="mode"):
+        ProbabilisticNMPC(scenario, mode="robust")
+    with pytest.raises(ValueError, match="obstacles"):
+        ProbabilisticNMPC(scenario, obstacles="repulsive")
+    with pytest.raises(ValueError, match="eps"):
+        ProbabilisticNMPC(scenario, eps=1.0)
+    ctrl = ProbabilisticNMPC(scenario)
+    with pytest.raises(ValueError, match="x_hat"):
+        ctrl.step(np.zeros(5), P_HAT, D_HAT, 0.0)
+    with pytest.raises(ValueError, match="P_hat"):
+        ctrl.step(np.zeros(6), -np.eye(6), D_HAT, 0.0)
+    with pytest.raises(ValueError, match="d_hat"):
+        ctrl.step(np.zeros(6), P_HAT, np.array([np.nan, 0, 0, 0]), 0.0)
