@@ -1,0 +1,236 @@
+r"""Closed-loop simulation: the true plant, the noise, the estimators and a controller
+(SPEC §9, D8, D9; DESIGN.md "Data flow").
+
+Per sample k (t_k = k Ts):
+
+1. measure :math:`y_k = x_k + v_k`, :math:`v_k \sim \mathcal N(0, R_v)`;
+2. probabilistic controller: EKF (prediction with :math:`F_{k-1} + \hat d_{k-1}`, then
+   correction) -> :math:`\hat x_k, \hat P_k`; disturbance observer -> :math:`\hat d_k`.
+   Traditional controller: :math:`\hat x_k = y_k`, no :math:`\hat d` (SPEC D10);
+3. :math:`F_k` from the controller's step;
+4. plant: ``plant_substeps`` RK4 sub-steps of the nonlinear model over Ts with
+   :math:`F_k + d_k` held, :math:`d_k \sim \mathcal N(\bar d, W_d)` drawn once per Ts (D9).
+
+The disturbance and the measurement noise come from two separate children of one
+:class:`numpy.random.SeedSequence`, so both controllers run with the same seed see the same
+realisations (common random numbers).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .controller import ProbabilisticNMPC
+from .discretize import rk4_step
+from .estimation import EKF, DisturbanceObserver
+from .params import NF, NX
+
+__all__ = ["SimResult", "simulate", "noise_realisation", "package_versions"]
+
+
+def package_versions() -> dict:
+    """Versions of the packages that shape a result (recorded in every result file)."""
+    import importlib.metadata as md
+    import platform
+
+    out = {"python": platform.python_version()}
+    for name in ("pmpc-edu", "numpy", "scipy", "cvxpy", "clarabel", "control", "matplotlib"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def noise_realisation(scenario, seed, n_steps: int):
+    """Disturbance d (n, 4) and measurement noise v (n+1, 6) for a run (SPEC D9).
+
+    ``seed`` is an int, a :class:`numpy.random.SeedSequence` or None (fresh entropy, recorded).
+    Returns ``(d, v, seed_entropy)``.
+    """
+    ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+    ss_d, ss_v = ss.spawn(2)
+    rng_d, rng_v = np.random.default_rng(ss_d), np.random.default_rng(ss_v)
+    nz = scenario.noise
+    d = rng_d.multivariate_normal(nz.d_mean, nz.W_d, size=n_steps, method="cholesky")
+    v = rng_v.multivariate_normal(np.zeros(NX), nz.R_v, size=n_steps + 1, method="cholesky")
+    return d, v, ss.entropy
+
+
+@dataclass
+class SimResult:
+    """History of one closed loop, time-major.
+
+    Attributes
+    ----------
+    t : (n+1,) array            sample times [s]
+    x : (n+1, 6) array          true states
+    y : (n+1, 6) array          measurements
+    x_hat : (n, 6) array        estimates used by the controller
+    P_hat_diag : (n, 6) array   diagonal of the EKF covariance (zeros for the traditional one)
+    d_hat : (n, 4) array        disturbance-mean estimates
+    d : (n, 4) array            realised disturbance
+    F : (n, 4) array            applied thrusts
+    ref : (n+1, 6) array        reference
+    margins_u : (n, 4) array    stage-0 thrust tightening
+    margins_x : (n, n_s) array  stage-1 state-row tightening
+    solve_time, wall_time : (n,) arrays [s]
+    iterations : (n,) int array
+    fallback : (n,) bool array
+    status : list of str
+    meta : dict                 seed, scenario, configuration, package versions, wall time
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    x_hat: np.ndarray
+    P_hat_diag: np.ndarray
+    d_hat: np.ndarray
+    d: np.ndarray
+    F: np.ndarray
+    ref: np.ndarray
+    margins_u: np.ndarray
+    margins_x: np.ndarray
+    solve_time: np.ndarray
+    wall_time: np.ndarray
+    iterations: np.ndarray
+    fallback: np.ndarray
+    status: list
+    meta: dict = field(default_factory=dict)
+
+    _ARRAYS = ("t", "x", "y", "x_hat", "P_hat_diag", "d_hat", "d", "F", "ref", "margins_u",
+               "margins_x", "solve_time", "wall_time", "iterations", "fallback")
+
+    @property
+    def label(self) -> str:
+        """Controller label, e.g. ``"probabilistic"``."""
+        return str(self.meta.get("controller", "controller"))
+
+    def save(self, path) -> tuple[Path, Path]:
+        """Write ``path.npz`` (arrays) and ``path.json`` (metadata and statuses)."""
+        path = Path(path)
+        base = path.with_suffix("") if path.suffix in (".npz", ".json") else path
+        base.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(base.with_suffix(".npz"), **{k: getattr(self, k) for k in self._ARRAYS})
+        meta = {"meta": self.meta, "status": list(self.status)}
+        base.with_suffix(".json").write_text(json.dumps(meta, indent=1, default=_jsonable))
+        return base.with_suffix(".npz"), base.with_suffix(".json")
+
+    @classmethod
+    def load(cls, path) -> SimResult:
+        """Read a result written by :meth:`save`."""
+        path = Path(path)
+        base = path.with_suffix("") if path.suffix in (".npz", ".json") else path
+        with np.load(base.with_suffix(".npz")) as data:
+            arrays = {k: np.array(data[k]) for k in cls._ARRAYS}
+        extra = json.loads(base.with_suffix(".json").read_text())
+        return cls(**arrays, status=extra["status"], meta=extra["meta"])
+
+
+def _jsonable(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.integer, np.floating, np.bool_)):
+        return obj.item()
+    raise TypeError(f"not JSON serialisable: {type(obj)}")
+
+
+def _progress(total, enabled, desc):
+    """A tqdm bar when enabled (default: only when stderr is a terminal)."""
+    import sys
+
+    from tqdm.auto import tqdm
+
+    if enabled is None:
+        enabled = sys.stderr.isatty()
+    return tqdm(total=total, desc=desc, disable=not enabled, leave=False)
+
+
+def simulate(scenario, controller: ProbabilisticNMPC, seed=0, *, T_sim: float | None = None,
+             progress: bool | None = None) -> SimResult:
+    """Run one closed loop of ``controller`` on ``scenario``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    controller : ProbabilisticNMPC
+        ``mode="probabilistic"`` runs with the EKF and the disturbance observer in the loop;
+        ``mode="traditional"`` feeds the raw measurement (SPEC D10).
+    seed : int, SeedSequence or None
+        Seed of the noise realisation (common random numbers across controllers).
+    T_sim : float, optional
+        Duration [s] (default ``scenario.T_sim``).
+    progress : bool or None
+        Show a progress bar (default: when stderr is a terminal).
+    """
+    Ts = scenario.mpc.Ts
+    T_sim = scenario.T_sim if T_sim is None else float(T_sim)
+    if not np.isfinite(T_sim) or T_sim <= 0:
+        raise ValueError(f"T_sim must be a finite number > 0, got {T_sim!r}")
+    n = int(round(T_sim / Ts))
+    d, v, entropy = noise_realisation(scenario, seed, n)
+    p, nz = scenario.usv, scenario.noise
+    prob = controller.probabilistic
+    controller.reset()
+    ekf = EKF(p, Ts, nz.W_d, nz.R_v, q_floor=scenario.estimator.q_floor) if prob else None
+    dob = DisturbanceObserver(p, Ts, scenario.estimator.tau_dob) if prob else None
+    n_s = len(scenario.state_constraints)
+    x = np.zeros((n + 1, NX))
+    y = np.zeros((n + 1, NX))
+    rec = {k: np.zeros((n, NX)) for k in ("x_hat", "P_hat_diag")}
+    rec.update({k: np.zeros((n, NF)) for k in ("d_hat", "F", "margins_u")})
+    margins_x = np.zeros((n, n_s))
+    solve_time, wall_time = np.zeros(n), np.zeros(n)
+    iterations, fallback, status = np.zeros(n, int), np.zeros(n, bool), []
+    x[0] = scenario.x0
+    F_prev, d_hat = np.asarray(scenario.F0, float), np.zeros(NF)
+    t0 = time.perf_counter()
+    with _progress(n, progress, controller.mode) as bar:
+        for k in range(n):
+            t = k * Ts
+            y[k] = x[k] + v[k]
+            if prob:
+                x_hat, P_hat = ekf.step(y[k], F_prev if k else None, d_hat if k else None)
+                d_hat = dob.update(y[k], F_prev if k else None)
+            else:
+                x_hat, P_hat = y[k], None
+            res = controller.step(x_hat, P_hat, d_hat if prob else None, t)
+            F_prev = res.F
+            x[k + 1] = rk4_step(x[k], res.F, d[k], p, Ts, substeps=scenario.plant_substeps)
+            rec["x_hat"][k], rec["d_hat"][k], rec["F"][k] = x_hat, d_hat, res.F
+            rec["P_hat_diag"][k] = np.diag(P_hat) if P_hat is not None else 0.0
+            rec["margins_u"][k] = res.margins_u[0]
+            if n_s:
+                margins_x[k] = res.margins_x[0]
+            solve_time[k], wall_time[k] = res.solve_time, res.wall_time
+            iterations[k], fallback[k] = res.iterations, res.fallback
+            status.append(res.status)
+            bar.update()
+    y[n] = x[n] + v[n]
+    t_grid = Ts * np.arange(n + 1)
+    meta = {
+        "controller": controller.mode,
+        "tightening": controller.tightening.name,
+        "eps": controller.eps,
+        "obstacles": controller.obstacle_form,
+        "max_iter": controller.max_iter,
+        "seed": entropy,
+        "scenario": scenario.name,
+        "scenario_sha256": scenario.sha256,
+        "config": scenario.to_dict(),
+        "T_sim": T_sim,
+        "package_versions": package_versions(),
+        "wall_time_s": time.perf_counter() - t0,
+    }
+    return SimResult(
+        t=t_grid, x=x, y=y, x_hat=rec["x_hat"], P_hat_diag=rec["P_hat_diag"],
+        d_hat=rec["d_hat"], d=d, F=rec["F"], ref=np.asarray(scenario.reference(t_grid)),
+        margins_u=rec["margins_u"], margins_x=margins_x, solve_time=solve_time,
+        wall_time=wall_time, iterations=iterations, fallback=fallback, status=status, meta=meta,
+    )
