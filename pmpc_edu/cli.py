@@ -4,6 +4,8 @@ Commands::
 
     pmpc-edu scenario list              names of the packaged scenarios
     pmpc-edu scenario show NAME|PATH    every value with its unit, source and note
+    pmpc-edu simulate --json OUT ...    one closed loop, its metrics as JSON (with ``meta``)
+    pmpc-edu reproduce --out DIR ...    both controllers, Figs. 4-11, results.json/.md
 
 Each command is one pair: ``_add_<cmd>_parser(subparsers)`` registers its arguments and sets
 ``func=_cmd_<cmd>``; ``_cmd_<cmd>(args) -> int`` runs it. To add a command (``simulate``,
@@ -44,7 +46,109 @@ def _cmd_scenario(args) -> int:
     return 0
 
 
-_COMMANDS = (_add_scenario_parser,)
+def _add_simulate_parser(subparsers) -> None:
+    p = subparsers.add_parser("simulate", help="one closed loop; metrics as JSON")
+    p.add_argument(
+        "--scenario",
+        default="paper",
+        metavar="NAME|PATH",
+        help="packaged name or path to a .toml (default: paper)",
+    )
+    p.add_argument(
+        "--controller", default="probabilistic", choices=("probabilistic", "traditional")
+    )
+    p.add_argument(
+        "--tightening",
+        default="cantelli",
+        metavar="NAME",
+        help="cantelli (default), gaussian, vp or none; ignored by 'traditional'",
+    )
+    p.add_argument(
+        "--eps",
+        type=float,
+        default=None,
+        metavar="E",
+        help="violation probability in (0, 1) (default: the scenario's)",
+    )
+    p.add_argument("--obstacles", default="penalty", choices=("penalty", "halfplane", "chance"))
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="noise seed (default 0)")
+    p.add_argument(
+        "--T-sim",
+        dest="T_sim",
+        type=float,
+        default=None,
+        metavar="T",
+        help="simulated time [s] (default: the scenario's)",
+    )
+    p.add_argument("--json", required=True, metavar="OUT", help="metrics file to write")
+    p.add_argument(
+        "--save",
+        default=None,
+        metavar="PREFIX",
+        help="also save the run as PREFIX.npz / PREFIX.json",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_simulate)
+
+
+def _cmd_simulate(args) -> int:
+    from .reproduce import simulate_job, write_json
+    from .tightening import get_tightening
+    from .validation import check_eps, check_positive
+
+    # Check the cheap arguments before the (long) run, naming the option.
+    try:
+        tightening = get_tightening(args.tightening)
+    except ValueError as exc:
+        raise ValueError(f"--tightening: {exc}") from None
+    eps = None if args.eps is None else check_eps("--eps", args.eps)
+    T_sim = None if args.T_sim is None else check_positive("--T-sim", args.T_sim)
+    result, metrics = simulate_job(
+        args.scenario, args.controller, tightening, eps, args.obstacles, args.seed,
+        T_sim=T_sim, progress=False if args.no_progress else None,
+    )  # fmt: skip
+    out = write_json(args.json, metrics)
+    if args.save:
+        result.save(args.save)
+    print(
+        f"{args.controller} on {metrics['meta']['scenario']}: IAE x {metrics['iae_x']:.3f}, "
+        f"y {metrics['iae_y']:.3f} m s; wall time {metrics['meta']['wall_time_s']:.1f} s; "
+        f"metrics in {out}"
+    )
+    return 0
+
+
+def _add_reproduce_parser(subparsers) -> None:
+    p = subparsers.add_parser("reproduce", help="both controllers, Figs. 4-11, results.json/.md")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="noise seed (default 0)")
+    p.add_argument("--fast", action="store_true", help="short run (8 s) for a smoke test")
+    p.add_argument(
+        "--formats",
+        default="png,pdf",
+        metavar="LIST",
+        help="comma-separated figure formats: png, pdf, svg (default png,pdf)",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_reproduce)
+
+
+def _cmd_reproduce(args) -> int:
+    from .reproduce import reproduce, results_markdown
+
+    results = reproduce(
+        args.out,
+        seed=args.seed,
+        fast=args.fast,
+        formats=args.formats,
+        progress=False if args.no_progress else None,
+    )
+    print(results_markdown(results))
+    print(f"results in {args.out}; wall time {results['meta']['wall_time_s']:.1f} s")
+    return 0
+
+
+_COMMANDS = (_add_scenario_parser, _add_simulate_parser, _add_reproduce_parser)
 
 
 def build_parser() -> argparse.ArgumentParser:

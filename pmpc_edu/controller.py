@@ -258,7 +258,12 @@ class ProbabilisticNMPC:
             return np.zeros(0, bool), np.zeros((0, 2))
         psi, u, v = x_hat[2], x_hat[3], x_hat[4]
         v_A = np.array([u * np.cos(psi) - v * np.sin(psi), u * np.sin(psi) + v * np.cos(psi)])
-        p_avoid, active = obs.avoided_position(x_hat[:2], v_A, self.p.r_A, self.obstacles, t)
+        # the cone is built with the safety radius R_o = r_A + r_o + rho (SPEC D11), so the
+        # penalty stays on until the predicted path clears the margin, not just the hull
+        p_avoid, active = np.zeros((len(self.obstacles), 2)), np.zeros(len(self.obstacles), bool)
+        for o, ob in enumerate(self.obstacles):
+            pa, act = obs.avoided_position(x_hat[:2], v_A, self.p.r_A + ob.rho, [ob], t)
+            p_avoid[o], active[o] = pa[0], act[0]
         if self.obstacle_form != "penalty":
             active = np.ones(len(self.obstacles), bool)
         return np.asarray(active, bool), np.asarray(p_avoid, float)

@@ -34,6 +34,7 @@ import scipy.linalg
 from .discretize import rk4_linearise
 from .model import disturbance_matrix, dynamics, thruster_matrix
 from .params import NF, NX, USVParams
+from .reference import wrap_angle
 from .validation import as_array, check_nonnegative, check_positive, check_psd
 
 __all__ = [
@@ -50,11 +51,6 @@ __all__ = [
 ]
 
 _PSI = 2  # index of the heading in x = (x, y, psi, u, v, r)
-
-
-def _wrap(angle):
-    """Wrap angles to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - np.asarray(angle, dtype=float), 2.0 * np.pi)
 
 
 def _check_params(p) -> USVParams:
@@ -181,7 +177,7 @@ def ekf_update(x_pred, P_pred, y, H, R_v):
 def _update(x_pred, P_pred, y, H, R_v, rows):
     """Eqs. (29)-(30) on validated arguments; ``rows`` (m,) marks the heading rows of H."""
     innovation = y - H @ x_pred  # nu_k = y_k - H x^-_k
-    innovation[rows] = _wrap(innovation[rows])  # heading innovation in (-pi, pi]
+    innovation[rows] = wrap_angle(innovation[rows])  # heading innovation in (-pi, pi]
     S = H @ P_pred @ H.T + R_v  # S_k = H P^- H^T + R_v
     S = 0.5 * (S + S.T)
     try:
@@ -302,7 +298,7 @@ class EKF:
         if self.x_hat is None:
             raise ValueError("nees needs an estimate: call step(y) first")
         e = as_array("x_true", x_true, (NX,)) - self.x_hat
-        e[_PSI] = _wrap(e[_PSI])
+        e[_PSI] = wrap_angle(e[_PSI])
         return float(e @ np.linalg.solve(self.P_hat, e))
 
 

@@ -83,5 +83,5 @@ def test_help_returns_0(capsys):
 def test_parser_has_one_subcommand_per_adder():
     parser = cli.build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
-    assert set(sub.choices) == {"scenario"}
+    assert {"scenario", "simulate", "reproduce"} <= set(sub.choices)
     assert len(cli._COMMANDS) == len(sub.choices)

@@ -2,6 +2,7 @@
 the fallback path and the traditional baseline (issue: controller)."""
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,10 +15,14 @@ P_HAT = np.diag([0.05**2, 0.05**2, np.deg2rad(0.5) ** 2, 0.01**2, 0.01**2, np.de
 D_HAT = -7.5 * np.ones(4)
 
 
+FIXTURE = Path(__file__).parent / "data" / "scenarios" / "short.toml"
+
+
 @pytest.fixture(scope="module")
 def scenario():
-    sc = load("paper")  # only its structure is used; numbers are asserted relative to itself
-    return sc.replace(obstacles=(), mpc=dataclasses.replace(sc.mpc, N=10))
+    sc = load(FIXTURE)  # a fixture scenario: recalibrating paper.toml never changes it (D15)
+    assert sc.mpc.N == 10
+    return sc.replace(obstacles=())
 
 
 def _x(sc):

@@ -62,7 +62,7 @@ def test_paper_values_follow_spec():
     m = sc.mpc
     assert (m.N, m.Ts, m.F_max, m.eps) == (15, 0.1, 30.0, 0.1)
     np.testing.assert_array_equal(m.Q, [10, 10, 5, 10, 30, 0.1])
-    np.testing.assert_array_equal(m.R, [6, 6, 6, 6])
+    np.testing.assert_array_equal(m.R, [15, 15, 15, 15])  # recalibrated from D17's 6 I
     assert (m.max_iter, m.tol, m.trust_region, m.terminal_eps) == (3, 1e-3, 10.0, 0.05)
     # SPEC §8 / D9 noise, D8 measurement noise
     np.testing.assert_array_equal(sc.noise.d_mean, [-7.5] * 4)
@@ -85,10 +85,10 @@ def test_paper_obstacles_follow_d12():
     assert mov.name == "moving" and stat.name == "stationary"
     np.testing.assert_array_equal(mov.position, [18, 6])
     np.testing.assert_array_equal(mov.velocity, [-0.5, 0.5])
-    assert (mov.radius, mov.rho) == (1.0, 0.5)
+    assert (mov.radius, mov.rho) == (1.0, 1.0)
     np.testing.assert_array_equal(stat.position, [27.5, 26.5])
     np.testing.assert_array_equal(stat.velocity, [0, 0])
-    assert (stat.radius, stat.rho) == (2.0, 0.5)
+    assert (stat.radius, stat.rho) == (2.0, 1.0)
     assert mov.gain < stat.gain  # the only FOUND-text fact about the gains
     # the moving obstacle crosses the path x = y at t = 12 s, at (12, 12)
     np.testing.assert_allclose(mov.position + 12.0 * mov.velocity, [12.0, 12.0])

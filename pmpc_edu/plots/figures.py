@@ -1,3 +1,404 @@
-"""Figures of the paper (Figs. 4-11) from simulation results."""
+r"""Figures of the paper (Figs. 4-11, SPEC §8 "Figure list") from simulation results.
 
-__all__: list[str] = []
+Every function has the form ``plot_*(ax_or_fig, results, scenario=None, **style) -> axes``:
+
+* ``ax_or_fig`` is an Axes (one-panel figures), a sequence of Axes of the right length, or a
+  Figure (the panels are created on it);
+* ``results`` is ``{"probabilistic": SimResult, "traditional": SimResult}`` (either key may be
+  missing) or a single :class:`~pmpc_edu.simulate.SimResult`;
+* ``scenario`` supplies the obstacles, ``F_max``, the disturbance mean and the end point; when it
+  is None they are read from ``result.meta["config"]`` (written by :func:`simulate`);
+* ``**style`` is passed to ``ax.plot`` for the controllers' lines (e.g. ``lw=1``).
+
+Plane plots follow SPEC D1: **x (north) on the horizontal axis**, y (east) vertical, equal
+scales (this view mirrors starboard to the left of the direction of travel). Which signals
+Figs. 5 and 6 split is INFERRED (SPEC §8); the paper's figures themselves are not available.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle
+
+from ..obstacles import Obstacle
+from ..reference import wrap_angle
+
+__all__ = [
+    "plot_trajectories",
+    "plot_x",
+    "plot_y",
+    "plot_cumulative_error",
+    "plot_thrusts",
+    "plot_disturbance_estimates",
+    "plot_target_closeup",
+    "plot_heading",
+    "encounter_time",
+    "cumulative_abs_error",
+    "paper_figures",
+]
+
+#: Drawing order and colour of the controllers.
+CONTROLLERS = ("probabilistic", "traditional")
+COLOURS = {"probabilistic": "C0", "traditional": "C3"}
+_REF_STYLE = {"color": "k", "ls": "--", "lw": 1.0}
+
+
+# ----------------------------------------------------------------------------- helpers
+def _runs(results) -> list:
+    """``[(label, SimResult), ...]`` in the order probabilistic, traditional, others."""
+    if isinstance(results, Mapping):
+        if not results:
+            raise ValueError("results must hold at least one SimResult, got an empty mapping")
+        keys = [k for k in CONTROLLERS if k in results]
+        keys += [k for k in results if k not in CONTROLLERS]
+        return [(k, results[k]) for k in keys]
+    if not hasattr(results, "x") or not hasattr(results, "t"):
+        raise ValueError("results must be a SimResult or a mapping label -> SimResult")
+    return [(results.label, results)]
+
+
+def _primary(results):
+    """The probabilistic run (or the first / only one): ``(label, SimResult)``."""
+    return _runs(results)[0]
+
+
+def _axes(ax_or_fig, n: int, *, rows: int | None = None, sharex: bool = True) -> list:
+    """``n`` Axes from an Axes (n = 1), a sequence of n Axes, or a Figure (panels created)."""
+    if isinstance(ax_or_fig, Figure):
+        rows = n if rows is None else rows
+        axs = ax_or_fig.subplots(rows, n // rows, sharex=sharex, squeeze=False)
+        return list(axs.ravel())
+    if isinstance(ax_or_fig, Axes):
+        axs = [ax_or_fig]
+    elif isinstance(ax_or_fig, Sequence) or isinstance(ax_or_fig, np.ndarray):
+        axs = list(np.ravel(np.asarray(ax_or_fig, dtype=object)))
+    else:
+        axs = None
+    if axs is None or len(axs) != n or not all(isinstance(a, Axes) for a in axs):
+        raise ValueError(
+            f"ax_or_fig must be a Figure or {'an Axes' if n == 1 else f'{n} Axes'} for this "
+            f"figure, got {ax_or_fig!r}"
+        )
+    return axs
+
+
+def _config(result) -> dict:
+    return result.meta.get("config", {}) if isinstance(result.meta, dict) else {}
+
+
+def _obstacles(results, scenario) -> list:
+    """Obstacles of the scenario, or rebuilt from the first result's metadata."""
+    if scenario is not None:
+        return list(scenario.obstacles)
+    items = _config(_primary(results)[1]).get("obstacles", [])
+    return [Obstacle(**item) for item in items]
+
+
+def _setting(results, scenario, read, section: str, key: str):
+    """``read(scenario)``, or ``config[section][key]`` of the first result's metadata."""
+    if scenario is not None:
+        return read(scenario)
+    try:
+        return _config(_primary(results)[1])[section][key]
+    except KeyError:
+        raise ValueError(f"{key} unknown: pass the scenario (result.meta has no config)") from None
+
+
+def _F_max(results, scenario) -> float:
+    return float(_setting(results, scenario, lambda s: s.mpc.F_max, "mpc", "F_max"))
+
+
+def _d_mean(results, scenario) -> np.ndarray:
+    return np.asarray(_setting(results, scenario, lambda s: s.noise.d_mean, "noise", "d_mean"))
+
+
+def _end_point(results, scenario) -> np.ndarray:
+    if scenario is not None:
+        return np.asarray(scenario.reference.end, float)
+    return np.asarray(_primary(results)[1].ref[-1, :2], float)
+
+
+def _line_style(label: str, style: dict) -> dict:
+    return {"color": COLOURS.get(label), "label": f"{label} NMPC", **style}
+
+
+def _plane(ax, title: str):
+    ax.set_xlabel("x (north) [m]")
+    ax.set_ylabel("y (east) [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.set_title(title)
+    ax.legend(fontsize="small")
+
+
+def _time_axis(ax, ylabel: str, title: str | None = None):
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    if title:
+        ax.set_title(title)
+
+
+def encounter_time(result, obstacle: Obstacle) -> float:
+    """Time [s] of the closest approach of ``result``'s vehicle to ``obstacle``.
+
+    Parameters
+    ----------
+    result : SimResult
+        Uses ``t`` (K,) and ``x`` (K, 6).
+    obstacle : Obstacle
+    """
+    if not isinstance(obstacle, Obstacle):
+        raise ValueError("obstacle must be an Obstacle")
+    centres = obstacle.position_at(result.t)
+    dist = np.linalg.norm(result.x[:, :2] - centres, axis=-1)
+    return float(result.t[int(np.argmin(dist))])
+
+
+# ----------------------------------------------------------------------------- figures
+def plot_trajectories(ax_or_fig, results, scenario=None, **style):
+    """Fig. 4: x-y paths of both controllers, the reference line and the obstacles.
+
+    Static obstacles are drawn as circles of radius r_o; a moving one at its encounter time
+    (:func:`encounter_time` of the probabilistic vehicle) with a faint dotted track of its
+    path over the run and a marker at the vehicle's position at that time. x (north) is the
+    horizontal axis, equal aspect (SPEC D1).
+
+    Returns
+    -------
+    ax : Axes
+    """
+    (ax,) = _axes(ax_or_fig, 1)
+    label0, first = _primary(results)
+    ax.plot(first.ref[:, 0], first.ref[:, 1], **_REF_STYLE, label="reference")
+    for label, res in _runs(results):
+        ax.plot(res.x[:, 0], res.x[:, 1], **_line_style(label, style))
+    obstacles = _obstacles(results, scenario)
+    t_draw = [0.0 if ob.is_static else encounter_time(first, ob) for ob in obstacles]
+    centres = [ob.position_at(t) for ob, t in zip(obstacles, t_draw, strict=True)]
+    lo, hi = _box(
+        [r.x[:, :2] for _, r in _runs(results)] + [first.ref[:, :2]],
+        [(c, ob.radius) for c, ob in zip(centres, obstacles, strict=True)],
+    )
+    for i, (ob, t, centre) in enumerate(zip(obstacles, t_draw, centres, strict=True)):
+        colour = f"C{2 + i}"
+        text = ob.name if ob.is_static else f"{ob.name} at t = {t:.1f} s"
+        ax.add_patch(Circle(tuple(centre), ob.radius, color=colour, alpha=0.4, label=text))
+        if not ob.is_static:
+            track = ob.position_at(first.t)
+            track[np.any((track < lo) | (track > hi), axis=1)] = np.nan  # keep the view
+            ax.plot(track[:, 0], track[:, 1], ":", color=colour, alpha=0.5, lw=1)
+            k = int(np.argmin(np.abs(first.t - t)))
+            ax.plot(*first.x[k, :2], "o", color=COLOURS.get(label0, "C0"), ms=4)
+    ax.autoscale_view()
+    _plane(ax, "Fig. 4: trajectories")
+    return ax
+
+
+def _box(paths: list, circles: list, pad: float = 0.05) -> tuple:
+    """Padded bounding box ``(lo (2,), hi (2,))`` of paths (each (K, 2)) and circles
+    ``(centre, radius)``; an obstacle's track is drawn only inside it."""
+    pts = [np.asarray(p, float) for p in paths]
+    pts += [np.asarray(c) + r * np.array([[-1.0, -1.0], [1.0, 1.0]]) for c, r in circles]
+    lo, hi = np.min([p.min(axis=0) for p in pts], 0), np.max([p.max(axis=0) for p in pts], 0)
+    margin = pad * (hi - lo).max() + 1.0
+    return lo - margin, hi + margin
+
+
+def _plot_position(axs, results, col: int, name: str, fig_no: int, style: dict):
+    ax_pos, ax_err = axs
+    first = _primary(results)[1]
+    ax_pos.plot(first.t, first.ref[:, col], **_REF_STYLE, label=f"{name}_ref")
+    for label, res in _runs(results):
+        ax_pos.plot(res.t, res.x[:, col], **_line_style(label, style))
+        ax_err.plot(res.t, res.x[:, col] - res.ref[:, col], **_line_style(label, style))
+    ax_err.axhline(0.0, color="k", lw=0.8)
+    _time_axis(ax_pos, f"{name} [m]", f"Fig. {fig_no}: {name} position and error")
+    _time_axis(ax_err, f"{name} - {name}_ref [m]")
+    ax_pos.legend(fontsize="small")
+    ax_err.legend(fontsize="small")
+    return axs
+
+
+def plot_x(ax_or_fig, results, scenario=None, **style):
+    """Fig. 5: x and x_ref against t (top) and the x error x - x_ref against t (bottom).
+
+    Returns
+    -------
+    axes : list of 2 Axes
+    """
+    return _plot_position(_axes(ax_or_fig, 2), results, 0, "x", 5, style)
+
+
+def plot_y(ax_or_fig, results, scenario=None, **style):
+    """Fig. 6: y and y_ref against t (top) and the y error y - y_ref against t (bottom).
+
+    Returns
+    -------
+    axes : list of 2 Axes
+    """
+    return _plot_position(_axes(ax_or_fig, 2), results, 1, "y", 6, style)
+
+
+def cumulative_abs_error(result, col: int) -> np.ndarray:
+    """Ts * sum_{j<k} |e_j| at each sample time t_k, shape (K,); its last value is the IAE
+    of :func:`pmpc_edu.metrics.iae` (DESIGN.md "Metrics")."""
+    Ts = result.t[1] - result.t[0]
+    e = np.abs(result.x[:-1, col] - result.ref[:-1, col])
+    return np.concatenate([[0.0], Ts * np.cumsum(e)])
+
+
+def plot_cumulative_error(ax_or_fig, results, scenario=None, **style):
+    """Fig. 7: cumulative absolute error Ts * cumsum |e| of x (left) and y (right) [m s].
+
+    The value at the end of the run is the IAE reported in ``results.json``.
+
+    Returns
+    -------
+    axes : list of 2 Axes
+    """
+    axs = _axes(ax_or_fig, 2, rows=1)
+    for ax, col, name in zip(axs, (0, 1), ("x", "y"), strict=True):
+        for label, res in _runs(results):
+            ax.plot(res.t, cumulative_abs_error(res, col), **_line_style(label, style))
+        _time_axis(ax, f"IAE of {name} up to t [m s]", f"Fig. 7: cumulative |{name} error|")
+        ax.legend(fontsize="small")
+    return axs
+
+
+def plot_thrusts(ax_or_fig, results, scenario=None, **style):
+    """Fig. 8: thrusts F1..F4 of the probabilistic controller with the nominal bounds
+    +-F_max (dashed) and the stage-0 tightened bounds +-(F_max - margins_u) per step (dotted,
+    SPEC §3, D6, D14).
+
+    Returns
+    -------
+    axes : list of 4 Axes (2 x 2)
+    """
+    axs = _axes(ax_or_fig, 4, rows=2)
+    label, res = _primary(results)
+    F_max = _F_max(results, scenario)
+    t = res.t[:-1]
+    for i, ax in enumerate(axs):
+        ax.plot(t, res.F[:, i], **{"color": COLOURS.get(label), **style}, label=f"F{i + 1}")
+        for sign in (1.0, -1.0):
+            ax.axhline(
+                sign * F_max,
+                color="k",
+                ls="--",
+                lw=0.8,
+                label="nominal bound" if sign > 0 else None,
+            )
+            ax.step(
+                t,
+                sign * (F_max - res.margins_u[:, i]),
+                where="post",
+                color="C1",
+                ls=":",
+                lw=1.0,
+                label="tightened bound" if sign > 0 else None,
+            )
+        _time_axis(ax, f"F{i + 1} [N]", f"Fig. 8: F{i + 1} ({label} NMPC)")
+        ax.legend(fontsize="x-small")
+    return axs
+
+
+def plot_disturbance_estimates(ax_or_fig, results, scenario=None, **style):
+    """Fig. 9: disturbance estimates d_hat_1..d_hat_4 of the probabilistic controller against
+    the true mean (dashed, -7.5 N in the paper) and the realised d (faint), SPEC §6, D7.
+
+    Returns
+    -------
+    axes : list of 4 Axes (2 x 2)
+    """
+    axs = _axes(ax_or_fig, 4, rows=2)
+    label, res = _primary(results)
+    d_mean = _d_mean(results, scenario)
+    t = res.t[:-1]
+    for i, ax in enumerate(axs):
+        ax.plot(t, res.d[:, i], color="0.6", alpha=0.5, lw=0.6, label=f"realised d{i + 1}")
+        ax.plot(
+            t,
+            res.d_hat[:, i],
+            **{"color": COLOURS.get(label), **style},
+            label=rf"estimate $\hat d_{i + 1}$",
+        )
+        ax.axhline(d_mean[i], color="k", ls="--", lw=0.8, label=f"mean {d_mean[i]:g} N")
+        _time_axis(ax, f"d{i + 1} [N]", f"Fig. 9: disturbance on F{i + 1}")
+        ax.legend(fontsize="x-small")
+    return axs
+
+
+def plot_target_closeup(ax_or_fig, results, scenario=None, *, half_width: float = 3.0, **style):
+    """Fig. 10: both trajectories near the end point of the reference, (50, 50) in the paper.
+
+    ``half_width`` [m] sets the window (end point +- half_width); x (north) horizontal.
+
+    Returns
+    -------
+    ax : Axes
+    """
+    (ax,) = _axes(ax_or_fig, 1)
+    end = _end_point(results, scenario)
+    first = _primary(results)[1]
+    ax.plot(first.ref[:, 0], first.ref[:, 1], **_REF_STYLE, label="reference")
+    for label, res in _runs(results):
+        ax.plot(res.x[:, 0], res.x[:, 1], **_line_style(label, style))
+        ax.plot(*res.x[-1, :2], "o", color=COLOURS.get(label), ms=5)
+    ax.plot(*end, "k+", ms=12, mew=2, label=f"target ({end[0]:g}, {end[1]:g})")
+    _plane(ax, "Fig. 10: close-up at the target")
+    ax.set_xlim(end[0] - half_width, end[0] + half_width)
+    ax.set_ylim(end[1] - half_width, end[1] + half_width)
+    ax.set_aspect("equal", adjustable="box")
+    return ax
+
+
+def plot_heading(ax_or_fig, results, scenario=None, **style):
+    """Fig. 11: heading psi [deg] of both controllers against the reference (45 deg).
+
+    psi is drawn as psi_ref + wrap(psi - psi_ref), so full turns do not show as jumps.
+
+    Returns
+    -------
+    ax : Axes
+    """
+    (ax,) = _axes(ax_or_fig, 1)
+    first = _primary(results)[1]
+    ax.plot(first.t, np.degrees(first.ref[:, 2]), **_REF_STYLE, label="psi_ref")
+    for label, res in _runs(results):
+        psi = res.ref[:, 2] + wrap_angle(res.x[:, 2] - res.ref[:, 2])
+        ax.plot(res.t, np.degrees(psi), **_line_style(label, style))
+    _time_axis(ax, "psi [deg]", "Fig. 11: heading")
+    ax.legend(fontsize="small")
+    return ax
+
+
+#: Figure key -> (function, figure size in inches).
+FIGURES = {
+    "fig04": (plot_trajectories, (6.4, 6.0)),
+    "fig05": (plot_x, (7.0, 5.6)),
+    "fig06": (plot_y, (7.0, 5.6)),
+    "fig07": (plot_cumulative_error, (9.0, 3.8)),
+    "fig08": (plot_thrusts, (9.0, 6.0)),
+    "fig09": (plot_disturbance_estimates, (9.0, 6.0)),
+    "fig10": (plot_target_closeup, (5.6, 5.2)),
+    "fig11": (plot_heading, (7.0, 3.8)),
+}
+
+
+def paper_figures(results, scenario=None, **style) -> dict:
+    """Figs. 4-11 as ``{"fig04": Figure, ..., "fig11": Figure}``.
+
+    The figures are :class:`matplotlib.figure.Figure` objects not registered with pyplot (no
+    GUI window, no pyplot memory); save them with ``fig.savefig(path)``.
+    """
+    out = {}
+    for key, (func, size) in FIGURES.items():
+        fig = Figure(figsize=size, layout="constrained")
+        func(fig, results, scenario, **style)
+        out[key] = fig
+    return out

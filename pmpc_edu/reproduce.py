@@ -1,0 +1,373 @@
+r"""The reproduction job: both controllers on the paper scenario, Figs. 4-11 and the numbers
+(SPEC §8 "Reported results", D3, D14; DESIGN.md "Metrics and result files").
+
+:func:`reproduce` runs the probabilistic and the traditional NMPC with the same seed (common
+random numbers, SPEC D9) and writes into ``out_dir``::
+
+    probabilistic.npz/.json, traditional.npz/.json  the two SimResults
+    fig04.png ... fig11.png (and .pdf)              the paper's figures
+    results.json     {probabilistic, traditional, paper, ratios, meta}
+    results.md       the paper's numbers beside ours
+
+:func:`simulate_job` is one closed loop with its metrics (the ``pmpc-edu simulate`` command).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import scenarios as _scenarios
+from .controller import MODES, ProbabilisticNMPC
+from .metrics import summarise
+from .simulate import SimResult, package_versions, simulate
+from .tightening import Tightening, get_tightening
+from .validation import check_eps, check_positive
+
+__all__ = [
+    "reproduce",
+    "simulate_job",
+    "paper_numbers",
+    "results_markdown",
+    "write_json",
+    "PAPER",
+    "FAST_T_SIM",
+    "FORMATS",
+]
+
+#: Duration of ``fast=True`` runs [s] (before the moving obstacle, met at ~11 s).
+FAST_T_SIM = 8.0
+#: Figure file formats accepted by :func:`reproduce`.
+FORMATS = ("png", "pdf", "svg")
+
+#: The paper's reported numbers (SPEC §8, FOUND-text). IAE in m s (printed as "m" in the
+#: paper); steady-state errors in m. The probabilistic error at the target is "about 0" in
+#: the text, with no number.
+PAPER = {
+    "probabilistic": {"iae_x": 124.115, "iae_y": 105.418},
+    "traditional": {
+        "iae_x": 248.284,
+        "iae_y": 149.93,
+        "sse_x": 2.0,
+        "sse_y": 1.25,
+        "offset_norm": 2.36,
+    },
+    "ratios": {"x": 2.0004, "y": 1.4222, "pooled": 1.73},
+    "notes": {
+        "source": "SPEC §8 (paper text, Section 7); IAE over 70 s",
+        "probabilistic_sse": "the text says the probabilistic error at the target is about 0",
+        "offset_norm": "sqrt(2^2 + 1.25^2) from the traditional steady-state errors",
+        "pooled": "(248.284 + 149.93) / (124.115 + 105.418)",
+    },
+}
+
+
+def paper_numbers() -> dict:
+    """A deep copy of :data:`PAPER` (the ``paper`` block of ``results.json``)."""
+    return json.loads(json.dumps(PAPER))
+
+
+def _scenario(scenario):
+    return scenario if isinstance(scenario, _scenarios.Scenario) else _scenarios.load(scenario)
+
+
+def _tightening(tightening) -> Tightening | None:
+    if tightening is None or isinstance(tightening, Tightening):
+        return tightening
+    return get_tightening(tightening)
+
+
+def _git_commit() -> str | None:
+    """``git rev-parse HEAD`` of the source tree (None outside a git checkout)."""
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
+            capture_output=True, text=True, timeout=10, check=False,
+        )  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if out.returncode != 0:
+        return None
+    return out.stdout.strip() or None
+
+
+#: Fields of ``SimResult.meta`` copied into the ``meta`` block of a job's metrics.
+_JOB_META = (
+    "controller tightening eps obstacles max_iter seed scenario scenario_sha256 T_sim config "
+    "package_versions"
+).split()
+
+
+def simulate_job(
+    scenario,
+    controller_kind: str = "probabilistic",
+    tightening="cantelli",
+    eps=None,
+    obstacles: str = "penalty",
+    seed=0,
+    T_sim=None,
+    progress: bool | None = None,
+) -> tuple[SimResult, dict]:
+    """One closed loop and its metrics, with the configuration in ``metrics["meta"]``.
+
+    Parameters
+    ----------
+    scenario : Scenario, str or path
+        A loaded scenario, a packaged name (``"paper"``) or a TOML path.
+    controller_kind : {"probabilistic", "traditional"}
+    tightening : str, Tightening or None
+        ``cantelli`` (the paper's), ``gaussian``, ``vp`` or ``none``; ignored by the
+        traditional controller (SPEC D10), which records ``none``.
+    eps : float or None
+        Violation probability in (0, 1) (default: the scenario's).
+    obstacles : {"penalty", "halfplane", "chance"}
+        Obstacle formulation (SPEC D11).
+    seed : int
+        Noise seed (common random numbers, SPEC D9).
+    T_sim : float or None
+        Duration [s] (default: the scenario's).
+
+    Returns
+    -------
+    result : SimResult
+    metrics : dict
+        :func:`pmpc_edu.metrics.summarise` plus ``meta`` (seed, scenario name and hash,
+        configuration, package versions, wall time).
+    """
+    if controller_kind not in MODES:
+        raise ValueError(
+            f"controller_kind must be one of {', '.join(MODES)}; got {controller_kind!r}"
+        )
+    sc = _scenario(scenario)
+    eps = None if eps is None else check_eps("eps", eps)
+    T_sim = None if T_sim is None else check_positive("T_sim", T_sim)
+    ctrl = ProbabilisticNMPC(
+        sc, _tightening(tightening), mode=controller_kind, obstacles=obstacles, eps=eps
+    )
+    t0 = time.perf_counter()
+    result = simulate(sc, ctrl, seed=seed, T_sim=T_sim, progress=progress)
+    metrics = summarise(result, sc)
+    meta = {k: result.meta[k] for k in _JOB_META}
+    meta["wall_time_s"] = time.perf_counter() - t0
+    metrics["meta"] = meta
+    return result, metrics
+
+
+def _ratios(prob: dict, trad: dict) -> dict:
+    def ratio(a, b):
+        return a / b if b > 0 else math.nan
+
+    return {
+        "x": ratio(trad["iae_x"], prob["iae_x"]),
+        "y": ratio(trad["iae_y"], prob["iae_y"]),
+        "pooled": ratio(trad["iae_x"] + trad["iae_y"], prob["iae_x"] + prob["iae_y"]),
+    }
+
+
+def _jsonable(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"not JSON serialisable: {type(obj)}")
+
+
+def write_json(path, obj) -> Path:
+    """Write ``obj`` (dicts, lists, numbers, numpy scalars/arrays) as indented JSON."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(obj, indent=1, default=_jsonable))
+    return path
+
+
+def _check_formats(formats) -> tuple:
+    if isinstance(formats, str):
+        formats = [f.strip() for f in formats.split(",") if f.strip()]
+    formats = tuple(formats)
+    bad = [f for f in formats if f not in FORMATS]
+    if not formats or bad:
+        raise ValueError(
+            f"formats must be a non-empty subset of {', '.join(FORMATS)}; got {formats!r}"
+        )
+    return formats
+
+
+def _write_figures(out: Path, runs: dict, sc, formats: tuple) -> list:
+    from .plots.figures import paper_figures
+
+    written = []
+    for key, fig in paper_figures(runs, sc).items():
+        for fmt in formats:
+            path = out / f"{key}.{fmt}"
+            fig.savefig(path, dpi=150 if fmt == "png" else None)
+            written.append(path.name)
+    return written
+
+
+def reproduce(
+    out_dir,
+    seed: int = 0,
+    fast: bool = False,
+    formats=("png", "pdf"),
+    progress: bool | None = None,
+    scenario="paper",
+) -> dict:
+    """Run both controllers, save the results, Figs. 4-11, ``results.json`` and ``results.md``.
+
+    Parameters
+    ----------
+    out_dir : path
+        Output directory (created).
+    seed : int
+        Noise seed shared by both controllers (common random numbers, SPEC D9).
+    fast : bool
+        Run only :data:`FAST_T_SIM` seconds (a smoke test: the obstacles are not reached and
+        the numbers are not comparable with the paper's; ``meta.fast`` says so).
+    formats : sequence of {"png", "pdf", "svg"}, or a comma-separated string
+    progress : bool or None
+        Progress bars (default: when stderr is a terminal).
+    scenario : Scenario, str or path
+        Default the packaged ``paper`` scenario.
+
+    Returns
+    -------
+    dict
+        The content of ``results.json``: ``probabilistic``, ``traditional`` (each
+        :func:`pmpc_edu.metrics.summarise`), ``paper`` (:data:`PAPER`), ``ratios``
+        (traditional / probabilistic IAE: x, y, pooled) and ``meta``.
+    """
+    formats = _check_formats(formats)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    sc = _scenario(scenario)
+    T_sim = FAST_T_SIM if fast else sc.T_sim
+    t0 = time.perf_counter()
+    runs, blocks = {}, {}
+    for kind in MODES:
+        runs[kind], blocks[kind] = simulate_job(sc, kind, seed=seed, T_sim=T_sim, progress=progress)
+        runs[kind].save(out / kind)
+        blocks[kind].pop("meta")
+    figures = _write_figures(out, runs, sc, formats)
+    meta = {
+        "seed": seed,
+        "scenario": sc.name,
+        "scenario_sha256": sc.sha256,
+        "package_versions": package_versions(),
+        "fast": bool(fast),
+        "T_sim": T_sim,
+        "git_commit": _git_commit(),
+        "config": runs["probabilistic"].meta["config"],
+        "controllers": {
+            k: {f: r.meta[f] for f in ("tightening", "eps", "obstacles", "max_iter")}
+            for k, r in runs.items()
+        },
+        "figures": figures,
+        "note": (
+            f"fast mode: {T_sim:g} s only, not comparable with the paper's 70 s"
+            if fast
+            else f"full run of {T_sim:g} s"
+        ),
+    }
+    meta["wall_time_s"] = time.perf_counter() - t0
+    results = {
+        **blocks,
+        "paper": paper_numbers(),
+        "ratios": _ratios(blocks["probabilistic"], blocks["traditional"]),
+        "meta": meta,
+    }
+    write_json(out / "results.json", results)
+    (out / "results.md").write_text(results_markdown(results))
+    return results
+
+
+def _fmt(v, digits: int = 3) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, str):
+        return v
+    return "nan" if not math.isfinite(v) else f"{v:.{digits}f}"
+
+
+def _paper(v) -> str:
+    """A paper number as the paper prints it (no added digits)."""
+    return v if isinstance(v, str) else f"{v:g}"
+
+
+def _comparison_rows(res: dict) -> list:
+    P, R = res["paper"], res["ratios"]
+    pp, pt = P["probabilistic"], P["traditional"]
+    op, ot = res["probabilistic"], res["traditional"]
+    rows = [
+        (f"IAE {c} [m s]", pp[f"iae_{c}"], op[f"iae_{c}"], pt[f"iae_{c}"], ot[f"iae_{c}"])
+        for c in "xy"
+    ]
+    rows += [
+        (f"steady-state error {c} [m]", "≈ 0", op[f"sse_{c}"], pt[f"sse_{c}"], ot[f"sse_{c}"])
+        for c in "xy"
+    ]
+    rows.append(("offset norm [m]", "≈ 0", op["offset_norm"], pt["offset_norm"], ot["offset_norm"]))
+    lines = [
+        "| quantity | paper, probabilistic | ours, probabilistic | paper, traditional "
+        "| ours, traditional |",
+        "|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {r[0]} | {_paper(r[1])} | {_fmt(r[2])} | {_paper(r[3])} | {_fmt(r[4])} |" for r in rows
+    ]
+    lines += ["", "| IAE ratio traditional / probabilistic | paper | ours |", "|---|---|---|"]
+    lines += [f"| {k} | {_paper(P['ratios'][k])} | {_fmt(R[k], 4)} |" for k in ("x", "y", "pooled")]
+    return lines
+
+
+def _run_rows(res: dict) -> list:
+    op, ot = res["probabilistic"], res["traditional"]
+    names = sorted(set(op["min_separation"]) | set(ot["min_separation"]))
+    rows = [
+        (f"min separation to {n} [m]", op["min_separation"].get(n), ot["min_separation"].get(n))
+        for n in names
+    ]
+    rows += [
+        ("collisions (samples)", op["collisions"], ot["collisions"]),
+        ("max abs thrust [N]", op["max_abs_thrust"], ot["max_abs_thrust"]),
+        ("input violations, nominal box", op["violations_nominal"], ot["violations_nominal"]),
+        ("input violations, tightened box", op["violations_tightened"], ot["violations_tightened"]),
+        ("solve time median [ms]", op["solve_time_ms"]["median"], ot["solve_time_ms"]["median"]),
+        ("solve time p90 [ms]", op["solve_time_ms"]["p90"], ot["solve_time_ms"]["p90"]),
+        ("SQP iterations, mean", op["sqp_iterations"]["mean"], ot["sqp_iterations"]["mean"]),
+        ("fallbacks", op["fallbacks"], ot["fallbacks"]),
+    ]
+    lines = ["| run | probabilistic | traditional |", "|---|---|---|"]
+    for name, a, b in rows:
+        cells = [str(v) if isinstance(v, int) else _fmt(v) for v in (a, b)]
+        lines.append(f"| {name} | {cells[0]} | {cells[1]} |")
+    return lines
+
+
+def results_markdown(results: dict) -> str:
+    """``results.md``: the paper's numbers beside ours, then the run's other metrics."""
+    m = results["meta"]
+    head = [
+        f"# Reproduction of Cerci & Yalcin (2026), Section 7 — scenario `{m['scenario']}`",
+        "",
+        f"seed {m['seed']}, T_sim = {m['T_sim']:g} s, scenario sha256 "
+        f"`{m['scenario_sha256'][:12]}`, commit `{m.get('git_commit') or 'unknown'}`"
+        + (" — **fast mode: not comparable with the paper**" if m["fast"] else ""),
+        "",
+        "**Read these numbers with care.** The paper's Table 1 (vehicle parameters) is lost, "
+        "and so are its equations and its controller settings: every vehicle and controller "
+        "value used here (mass, damping, hull size, Q, R, N, F_max, the obstacle gains and "
+        "positions, the observer and EKF settings) is a documented placeholder chosen by this "
+        "project, not the paper's value — see the scenario's provenance "
+        f"(`pmpc-edu scenario show {m['scenario']}`). Only the sampling time, the reference "
+        "path, the disturbance (mean -7.5 N, variance 0.1 N^2) and the violation probability "
+        "are the paper's. The paper's numbers below are quoted from its text (SPEC §8); IAE is "
+        'in m s (the paper prints "m").',
+        "",
+    ]
+    tail = ["", f"wall time {m['wall_time_s']:.1f} s", ""]
+    return "\n".join(head + _comparison_rows(results) + [""] + _run_rows(results) + tail)
