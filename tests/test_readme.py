@@ -17,8 +17,10 @@ def test_readme_has_exactly_the_two_setup_commands():
     blocks = _bash_blocks((ROOT / "README.md").read_text())
     assert len(blocks) >= 2
     main, tests = blocks[0].strip(), blocks[1].strip()
-    assert main.startswith("python3 -m pip install .") and "pmpc-edu reproduce --out figures" in main
-    assert tests.startswith('python3 -m pip install ".[test]"') and "python3 -m pytest -q" in tests
+    assert main.startswith("python3 -m pip install .")
+    assert "pmpc-edu reproduce --out figures" in main
+    assert tests.startswith('python3 -m pip install ".[test]"')
+    assert "python3 -m pytest -q" in tests
 
 
 def test_ci_runs_the_readme_test_command():
