@@ -94,6 +94,11 @@ class StepResult:
         Which obstacles the VO test activated (``penalty``) or were constrained.
     step_norms : list of float
         max |U - U_bar| per SQP iteration.
+    timings : dict
+        Wall time [s] of the step's parts, summed over its iterations: ``linearise`` (rollout
+        and RK4 Jacobians), ``covariance`` (gains, Sigma, margins), ``parameters`` (writing the
+        Parameters, obstacle terms), ``solve_wall`` (the whole ``problem.solve``: cvxpy plus
+        Clarabel; Clarabel's own share is ``solve_time``).
     """
 
     F: np.ndarray
@@ -114,6 +119,7 @@ class StepResult:
     cov_cost: float = 0.0
     obstacle_active: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     step_norms: list = field(default_factory=list)
+    timings: dict = field(default_factory=dict)
 
 
 class ProbabilisticNMPC:
@@ -192,7 +198,7 @@ class ProbabilisticNMPC:
             obstacle_form=obstacles,
             input_bounds=self.probabilistic,
         )
-        self.Bd_aug_const = None
+        self._clock = {}
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -304,10 +310,13 @@ class ProbabilisticNMPC:
 
     def _solve(self):
         """Solve the compiled problem with Clarabel; return (ok, status, solver_time)."""
+        tic = time.perf_counter()
         try:
             self.sub.problem.solve(solver=cp.CLARABEL, **self.solver_options)
         except cp.error.SolverError as exc:
+            self._clock["solve_wall"] += time.perf_counter() - tic
             return False, f"SolverError: {exc}", 0.0
+        self._clock["solve_wall"] += time.perf_counter() - tic
         stats = self.sub.problem.solver_stats
         t_solve = float(stats.solve_time or 0.0) if stats is not None else 0.0
         status = str(self.sub.problem.status)
@@ -343,14 +352,19 @@ class ProbabilisticNMPC:
     def _linearise(self, x_hat, U_bar, d_hat, P_hat, t, ctx):
         """Steps 1-5: rollout, exact RK4 linearisation, covariance, margins, obstacle terms;
         writes the parameters. Returns (X_bar, unc)."""
-        sub, cfg = self.sub, self.scenario.mpc
+        sub, cfg, clock = self.sub, self.scenario.mpc, self._clock
+        tic = time.perf_counter()
         X_bar = self._rollout(x_hat, U_bar, d_hat)
         _, A_d, B_d = rk4_linearise(X_bar[:-1], U_bar + d_hat, self.p, self.Ts)
         c = X_bar[1:] - np.einsum("kij,kj->ki", A_d, X_bar[:-1])
         c -= np.einsum("kij,kj->ki", B_d, U_bar)
-        sub.set_dynamics(A_d, B_d, c)
+        toc = time.perf_counter()
+        clock["linearise"] += toc - tic
         unc = self._uncertainty(A_d, B_d, P_hat)
         Sigma_x, _, margins_u, margins_x, _ = unc
+        tic = time.perf_counter()
+        clock["covariance"] += tic - toc
+        sub.set_dynamics(A_d, B_d, c)
         centre = U_bar
         if sub.input_bounds:
             bound = np.maximum(cfg.F_max - margins_u, 0.0)
@@ -363,6 +377,7 @@ class ProbabilisticNMPC:
             sub.par["x_bound"].value = ctx["x_bound"]
         self._obstacle_params(X_bar, t, ctx, Sigma_x)
         sub.par["U_bar"].value = centre
+        clock["parameters"] += time.perf_counter() - tic
         return X_bar, unc
 
     def step(self, x_hat, P_hat=None, d_hat=None, t: float = 0.0) -> StepResult:
@@ -385,6 +400,7 @@ class ProbabilisticNMPC:
             Time [s] (for the reference preview and the obstacles' predicted positions).
         """
         t0 = time.perf_counter()
+        self._clock = dict.fromkeys(("linearise", "covariance", "parameters", "solve_wall"), 0.0)
         x_hat = as_array("x_hat", x_hat, (NX,))
         if self.probabilistic:
             P_hat = check_psd("P_hat", np.zeros((NX, NX)) if P_hat is None else P_hat, NX)
@@ -448,6 +464,7 @@ class ProbabilisticNMPC:
             solver_status=solver_status, iterations=it, solve_time=solve_time,
             wall_time=time.perf_counter() - t0, fallback=status == "sqp_partial", cost=cost,
             cov_cost=float(J_v), obstacle_active=ctx["active"], step_norms=steps,
+            timings=dict(self._clock),
         )
 
     def _fallback(self, x_hat, P_hat, d_hat, xi_ref, solver_status, it, solve_time, t0, active):
@@ -477,5 +494,5 @@ class ProbabilisticNMPC:
             margins_u=margins_u, margins_x=margins_x, status=kind,
             solver_status=solver_status, iterations=it, solve_time=solve_time,
             wall_time=time.perf_counter() - t0, fallback=True, cov_cost=float(J_v),
-            obstacle_active=active,
+            obstacle_active=active, timings=dict(self._clock),
         )
