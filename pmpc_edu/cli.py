@@ -148,7 +148,13 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
-_COMMANDS = (_add_scenario_parser, _add_simulate_parser, _add_reproduce_parser)
+def _add_bench_parser(subparsers) -> None:
+    from .bench import add_parser
+
+    add_parser(subparsers)
+
+
+_COMMANDS = (_add_scenario_parser, _add_simulate_parser, _add_reproduce_parser, _add_bench_parser)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -64,7 +64,8 @@ class StepResult:
     F : (4,) array
         Thrust to apply now.
     X : (N+1, 6) array
-        Planned mean states (the linear prediction of the last subproblem).
+        Planned mean states: the nonlinear RK4 rollout of the accepted plan U with d_hat held
+        (equal to the subproblem's linear prediction once the SQP has converged).
     U : (N, 4) array
         Planned thrusts. ``dU`` (N, 4): planned increments.
     Sigma_x : (N+1, 6, 6) array
@@ -141,6 +142,13 @@ class ProbabilisticNMPC:
         Number of obstacle slots (default: the scenario's obstacles, at least 1 if it has any).
     max_iter : int or None
         SQP iterations per step (default: ``scenario.mpc.max_iter``).
+    solver_options : dict or None
+        Clarabel settings (e.g. ``{"max_iter": 50}``).
+    fast : bool
+        Drive one persistent Clarabel solver through cvxpy's compiled parameter-to-data map
+        (:class:`~pmpc_edu.fastpath.ClarabelFastPath`) instead of ``problem.solve``; the cvxpy
+        problem stays the single source of truth and both give the same solution
+        (``tests/test_fastpath.py``). ``fast=False`` is the plain cvxpy path.
     """
 
     def __init__(
@@ -154,6 +162,7 @@ class ProbabilisticNMPC:
         max_obstacles: int | None = None,
         max_iter: int | None = None,
         solver_options: dict | None = None,
+        fast: bool = True,
     ):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -199,6 +208,11 @@ class ProbabilisticNMPC:
             input_bounds=self.probabilistic,
         )
         self._clock = {}
+        self.fast = None
+        if fast:
+            from .fastpath import ClarabelFastPath
+
+            self.fast = ClarabelFastPath.for_controller(self)
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -311,6 +325,10 @@ class ProbabilisticNMPC:
     def _solve(self):
         """Solve the compiled problem with Clarabel; return (ok, status, solver_time)."""
         tic = time.perf_counter()
+        if self.fast is not None:
+            out = self.fast.solve_as_controller()
+            self._clock["solve_wall"] += time.perf_counter() - tic
+            return out
         try:
             self.sub.problem.solve(solver=cp.CLARABEL, **self.solver_options)
         except cp.error.SolverError as exc:

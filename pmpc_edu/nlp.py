@@ -76,8 +76,14 @@ def _rk4_casadi(p, Ts):
 
 
 class CasadiNMPC:
-    """Multiple-shooting NLP of the deterministic MPC of ``ctrl``, built once, re-solved with
-    new parameters (x_hat, F_prev, d_hat, reference).
+    """The deterministic MPC of ``ctrl`` as one NLP in the stage-wise form of SPEC D5, built
+    once and re-solved with new parameters (x_hat, F_prev, d_hat, reference).
+
+    State xi_k = (x_k, F_{k-1}) (10), control dF_k (4),
+    xi_{k+1} = (f_d(x_k, F_{k-1} + dF_k + d_hat), F_{k-1} + dF_k), xi_0 = (x_hat, F_prev) by an
+    equality, the thrust box as bounds on the F part of xi_1..xi_N. Every term is stage-wise,
+    which is the structure fatrop needs (its gaps must read x_{k+1} - f(x_k, u_k)); IPOPT solves
+    the same NLP.
 
     Parameters
     ----------
@@ -90,54 +96,54 @@ class CasadiNMPC:
         Solver tolerance.
     """
 
+    _NXI = NX + NF
+
     def __init__(self, ctrl, solver: str = "ipopt", input_bounds: bool = True, tol: float = 1e-10):
         if solver not in ("ipopt", "fatrop"):
             raise ValueError(f"solver must be 'ipopt' or 'fatrop', got {solver!r}")
         self.ctrl = ctrl
-        N, cfg = ctrl.N, ctrl.scenario.mpc
+        N, cfg, nxi = ctrl.N, ctrl.scenario.mpc, self._NXI
         f_d = _rk4_casadi(ctrl.p, ctrl.Ts)
-        # parameters: x_hat (6), F_prev (4), d_hat (4), reference (N+1, 6), xi_ref (10)
-        npar = NX + 2 * NF + (N + 1) * NX + NX + NF
-        par = ca.SX.sym("par", npar)
-        x_hat, F_prev, d_hat = par[:NX], par[NX:NX + NF], par[NX + NF:NX + 2 * NF]
-        o = NX + 2 * NF
+        # parameters: xi_0 = (x_hat, F_prev) (10), d_hat (4), reference (N+1, 6), xi_ref (10)
+        par = ca.SX.sym("par", nxi + NF + (N + 1) * NX + nxi)
+        d_hat = par[nxi:nxi + NF]
+        o = nxi + NF
         ref = ca.reshape(par[o:o + (N + 1) * NX], NX, N + 1)
         xi_ref = par[o + (N + 1) * NX:]
-        w, lbw, ubw, g, lbg, ubg = [], [], [], [], [], []
-        Fmax = cfg.F_max if input_bounds else np.inf
-        J = 0
-        xk, Fk_prev = x_hat, F_prev
+        XI = [ca.SX.sym(f"xi{k}", nxi) for k in range(N + 1)]
+        DF = [ca.SX.sym(f"dF{k}", NF) for k in range(N)]
         Qd, Rd = ca.DM(np.diag(cfg.Q)), ca.DM(np.diag(cfg.R))
-        for k in range(N):  # stage order (F_k, x_{k+1}) keeps the structure fatrop expects
-            Fk = ca.SX.sym(f"F{k}", NF)
-            w.append(Fk)
-            lbw += [-Fmax] * NF
-            ubw += [Fmax] * NF
-            dF = Fk - Fk_prev
-            J += ca.mtimes([dF.T, Rd, dF])
-            xn = ca.SX.sym(f"x{k + 1}", NX)
-            w.append(xn)
-            lbw += [-np.inf] * NX
-            ubw += [np.inf] * NX
-            g.append(f_d(xk, Fk + d_hat) - xn)
-            lbg += [0.0] * NX
-            ubg += [0.0] * NX
-            if k + 1 < N:
-                e = xn - ref[:, k + 1]
+        w, g, J = [], [XI[0] - par[:nxi]], 0
+        for k in range(N):
+            w += [XI[k], DF[k]]
+            x, F = XI[k][:NX], XI[k][NX:] + DF[k]
+            g.append(XI[k + 1] - ca.vertcat(f_d(x, F + d_hat), F))  # x_{k+1} - f(x_k, u_k)
+            J += ca.mtimes([DF[k].T, Rd, DF[k]])
+            if k >= 1:
+                e = x - ref[:, k]
                 J += ca.mtimes([e.T, Qd, e])
-            xk, Fk_prev = xn, Fk
-        xi_err = ca.vertcat(xk, Fk_prev) - xi_ref
-        J += ca.mtimes([xi_err.T, ca.DM(ctrl.P_f), xi_err])
+        w.append(XI[N])
+        e_N = XI[N] - xi_ref
+        J += ca.mtimes([e_N.T, ca.DM(ctrl.P_f), e_N])
         nlp = {"x": ca.vertcat(*w), "f": J, "g": ca.vertcat(*g), "p": par}
         if solver == "ipopt":
             opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": tol,
                     "ipopt.sb": "yes"}
         else:
             opts = {"print_time": False, "structure_detection": "auto",
-                    "fatrop.print_level": 0, "fatrop.tol": tol, "debug": False,
-                    "equality": [True] * (N * NX)}
+                    "fatrop.print_level": 0, "fatrop.tol": max(tol, 1e-9), "debug": False,
+                    "equality": [True] * ((N + 1) * nxi)}
+        lbx, ubx = [], []
+        box = cfg.F_max if input_bounds else np.inf
+        for k in range(N + 1):
+            b = box if k else np.inf
+            lbx += [-np.inf] * NX + [-b] * NF
+            ubx += [np.inf] * NX + [b] * NF
+            if k < N:
+                lbx += [-np.inf] * NF
+                ubx += [np.inf] * NF
         self.solver = ca.nlpsol("nmpc", solver, nlp, opts)
-        self.bounds = dict(lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg)
+        self.bounds = dict(lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
         self.N, self.name = N, solver
         self._w0 = None
 
@@ -146,32 +152,32 @@ class CasadiNMPC:
 
         Returns
         -------
-        U : (N, 4) array, X : (N+1, 6) array, stats : dict (``success``, ``iter_count``, ``t_wall``)
+        U : (N, 4) array, X : (N+1, 6) array, stats : dict (``success``, ``iter_count``,
+        ``status``)
         """
-        ctrl, N = self.ctrl, self.N
+        ctrl, N, nxi = self.ctrl, self.N, self._NXI
         x_hat = np.asarray(x_hat, float)
+        F_prev = np.asarray(F_prev, float)
         ref, xi_ref = ctrl._reference(t, x_hat[2], np.asarray(d_hat, float))
         par = np.concatenate([x_hat, F_prev, d_hat, ref.ravel(), xi_ref])
         if self._w0 is None:
-            self._w0 = np.tile(np.concatenate([F_prev, x_hat]), N)
+            self._w0 = np.tile(np.concatenate([x_hat, F_prev, np.zeros(NF)]), N + 1)[:-NF]
         sol = self.solver(x0=self._w0, p=par, **self.bounds)
         w = np.array(sol["x"]).ravel()
         self._w0 = w
-        blocks = w.reshape(N, NF + NX)
-        U, Xs = blocks[:, :NF], blocks[:, NF:]
-        X = np.vstack([x_hat, Xs])
+        blk = nxi + NF
+        XI = np.array([w[k * blk:k * blk + nxi] for k in range(N + 1)])
         st = self.solver.stats()
         stats = {
             "success": bool(st.get("success", False)),
             "iter_count": int(st.get("iter_count", -1)),
-            "t_wall": float(st.get("t_wall_total", float("nan"))),
             "status": str(st.get("return_status", "")),
         }
-        return U, X, stats
+        return XI[1:, NX:].copy(), XI[:, :NX].copy(), stats
 
     def shift(self):
         """Shift the warm start by one stage (call after applying the first input)."""
         if self._w0 is not None:
-            b = self._w0.reshape(self.N, NF + NX)
-            self._w0 = np.vstack([b[1:], b[-1:]]).ravel()
-
+            blk, tail = self._NXI + NF, self._NXI
+            w = self._w0
+            self._w0 = np.r_[w[blk:], w[-tail - NF:-tail], w[-tail:]]

@@ -167,10 +167,22 @@ class Subproblem:
                    input_bounds, slack_weight)
 
     def set_dynamics(self, A: np.ndarray, B: np.ndarray, c: np.ndarray) -> None:
-        """Write A (N, 6, 6), B (N, 6, 4), c (N, 6) into their parameters."""
-        for k in range(self.N):
-            self.par["A"][k].value = A[k]
-            self.par["B"][k].value = B[k]
+        """Write A (N, 6, 6), B (N, 6, 4), c (N, 6) into their parameters.
+
+        The 2N matrices are written with ``Parameter.save_value``, which skips cvxpy's
+        per-assignment validation (36 us each): the shapes are checked once here instead.
+        """
+        N = self.N
+        if A.shape != (N, NX, NX) or B.shape != (N, NX, NF) or c.shape != (N, NX):
+            raise ValueError(
+                f"A, B, c must have shapes {(N, NX, NX)}, {(N, NX, NF)}, {(N, NX)}; "
+                f"got {A.shape}, {B.shape}, {c.shape}"
+            )
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B)) and np.all(np.isfinite(c))):
+            raise ValueError("A, B, c must hold finite numbers only")
+        for k in range(N):
+            self.par["A"][k].save_value(np.array(A[k]))
+            self.par["B"][k].save_value(np.array(B[k]))
         self.par["c"].value = c
 
     def parameters(self) -> list[cp.Parameter]:

@@ -109,8 +109,9 @@ def test_traditional_controller_is_the_baseline(scenario):
     np.testing.assert_allclose(r.U, r2.U)
 
 
-def test_fallback_when_solver_fails(scenario, monkeypatch):
-    ctrl = ProbabilisticNMPC(scenario)
+@pytest.mark.parametrize("fast", [False, True])
+def test_fallback_when_solver_fails(scenario, monkeypatch, fast):
+    ctrl = ProbabilisticNMPC(scenario, fast=fast)
     first = ctrl.step(_x(scenario), P_HAT, D_HAT, 0.0)
     assert not first.fallback
     import cvxpy as cp
@@ -118,7 +119,11 @@ def test_fallback_when_solver_fails(scenario, monkeypatch):
     def boom(*a, **k):
         raise cp.error.SolverError("forced failure")
 
-    monkeypatch.setattr(ctrl.sub.problem, "solve", boom)
+    if fast:
+        monkeypatch.setattr(ctrl.fast, "solve_as_controller",
+                            lambda: (False, "SolverError: forced failure", 0.0))
+    else:
+        monkeypatch.setattr(ctrl.sub.problem, "solve", boom)
     r = ctrl.step(first.X[1], P_HAT, D_HAT, 0.1)
     assert r.fallback and r.status == "fallback_shifted" and "forced failure" in r.solver_status
     np.testing.assert_allclose(r.F, np.clip(first.U[1], -(30 - r.margins_u[0]),
@@ -180,3 +185,14 @@ def test_bad_arguments(scenario):
         ctrl.step(np.zeros(6), -np.eye(6), D_HAT, 0.0)
     with pytest.raises(ValueError, match="d_hat"):
         ctrl.step(np.zeros(6), P_HAT, np.array([np.nan, 0, 0, 0]), 0.0)
+
+
+def test_fatrop_and_ipopt_solve_the_same_nlp(scenario):
+    """The stage-wise NLP (SPEC D5 form) is solved to the same optimum by both solvers."""
+    nlp = pytest.importorskip("pmpc_edu.nlp")
+    ctrl = ProbabilisticNMPC(scenario, tightening=NoTightening())
+    x, F_prev = np.array([2.0, -1.0, 0.2, 0.8, -0.2, 0.1]), np.array([20.0, 25.0, -5.0, 3.0])
+    sols = {s: nlp.CasadiNMPC(ctrl, s).solve(x, F_prev, D_HAT, 3.0) for s in ("ipopt", "fatrop")}
+    assert all(st["success"] for _, _, st in sols.values())
+    np.testing.assert_allclose(sols["fatrop"][0], sols["ipopt"][0], atol=1e-5)
+    np.testing.assert_allclose(sols["fatrop"][1][0], x)  # X starts at x_hat

@@ -1,0 +1,375 @@
+"""``pmpc-edu bench``: timing of the SQP-MPC per SQP iteration and per control step (issue 8).
+
+For each horizon N (the ``paper`` scenario with ``mpc.N = N``) three measurements are made
+(DESIGN.md "Benchmarks (honest comparisons)"):
+
+1. **paired iterations** - a noisy closed loop of the controller as configured (the paper's
+   SQP setting, ``max_iter`` and ``tol`` of the scenario, obstacles ``penalty``): every SQP
+   iteration is solved by the cvxpy path *and* by the fast path on identical parameter values
+   (alternating which goes first), giving ``cvxpy_iter_ms``, ``fast_iter_ms`` (wall time of the
+   solve call: parameters -> data -> Clarabel -> variables) and ``clarabel_floor_ms`` (the
+   persistent solver's ``solve()`` alone), and the largest difference of the two plans;
+2. **control steps** - the same loop with one path only: ``fast_step_ms``, ``cvxpy_step_ms``
+   (wall time of ``ProbabilisticNMPC.step``: linearisation, covariance, margins and solves);
+3. **deterministic NLP** - obstacle-free, no tightening (the NLP of :mod:`pmpc_edu.nlp`): along
+   a closed loop of the converged SQP (``tol=1e-6``), the same (x_hat, F_prev, d_hat, t) are
+   given to an RTI controller (one SQP iteration), to CasADi+IPOPT and to CasADi+fatrop
+   (warm-started from their shifted previous solution; wall time around ``solve``). The gaps
+   are (J_sqp - J_ipopt) / max(1, |J_ipopt|) of the discrete NLP cost.
+
+The first control step (compilation, first factorisation) is left out of every statistic.
+Times are wall-clock on this machine; see ``benchmarks/README.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .controller import ProbabilisticNMPC
+from .fastpath import ClarabelFastPath
+from .metrics import timing_summary
+from .scenarios import load
+from .simulate import package_versions, simulate
+from .tightening import NoTightening
+
+__all__ = ["run_bench", "time_steps", "add_parser", "run_cli", "format_table", "parse_horizons"]
+
+_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+LABELS = {
+    "fast_iter_ms": "per SQP iteration, fast path (persistent Clarabel), paper SQP setting",
+    "cvxpy_iter_ms": "per SQP iteration, cvxpy problem.solve(CLARABEL), same data",
+    "clarabel_floor_ms": "per SQP iteration, Clarabel solve() alone on the same data (floor)",
+    "*_cpu_ms": "the same measurement in process CPU time (robust to other load)",
+    "fast_step_ms": "per control step, fast path, paper SQP setting (max_iter, tol of scenario)",
+    "cvxpy_step_ms": "per control step, cvxpy path, paper SQP setting",
+    "rti_step_ms": "per control step, RTI (1 SQP iteration), fast path, deterministic NLP",
+    "converged_step_ms": "per control step, converged SQP (tol 1e-6), fast path, deterministic",
+    "casadi_ipopt_ms": "per control step, CasADi+IPOPT converged (tol 1e-10), deterministic",
+    "casadi_fatrop_ms": "per control step, CasADi+fatrop converged, deterministic",
+    "sqp_iterations": "SQP iterations per step {mean, max}: paper setting and converged",
+    "gap_to_ipopt": "(J - J_ipopt)/max(1,|J_ipopt|) {median, max}: converged SQP and RTI",
+}
+
+
+def parse_horizons(text) -> tuple[int, ...]:
+    """``"20,40,60"`` (or a sequence of ints) -> (20, 40, 60); each N must be an int >= 2."""
+    items = text.split(",") if isinstance(text, str) else list(text)
+    try:
+        out = tuple(int(str(s).strip()) for s in items if str(s).strip())
+    except ValueError:
+        raise ValueError(f"horizons must be integers >= 2, e.g. 20,40,60; got {text!r}") from None
+    if not out or min(out) < 2:
+        raise ValueError(f"horizons must be integers >= 2, e.g. 20,40,60; got {text!r}")
+    return out
+
+
+def _scenario(name, N, **mpc):
+    sc = load(name)
+    return sc.replace(mpc=dataclasses.replace(sc.mpc, N=N, **mpc))
+
+
+def _paired_iterations(sc, steps, seed) -> dict:
+    """Closed loop in which every SQP iteration is solved by both paths (item 1)."""
+    ctrl = ProbabilisticNMPC(sc)
+    fast = ClarabelFastPath.for_controller(ctrl)
+    cvxpy_solve = ctrl._solve
+    rec = {k: [] for k in ("cvxpy", "fast", "cvxpy_cpu", "fast_cpu", "floor", "floor_cpu", "diff",
+                             "agree")}
+
+    def both():
+        order = [("cvxpy", cvxpy_solve), ("fast", fast.solve_as_controller)]
+        order = order if len(rec["fast"]) % 2 else order[::-1]
+        out, U = {}, {}
+        for key, f in order:
+            t0, c0 = time.perf_counter(), time.process_time()
+            out[key] = f()
+            rec[key].append(time.perf_counter() - t0)
+            rec[key + "_cpu"].append(time.process_time() - c0)
+            U[key] = None if ctrl.sub.U.value is None else np.array(ctrl.sub.U.value)
+        rec["floor"].append(fast.timings["solve"])
+        rec["floor_cpu"].append(fast.timings["solve_cpu"])
+        both_ok = U["fast"] is not None and U["cvxpy"] is not None
+        rec["diff"].append(float(np.max(np.abs(U["fast"] - U["cvxpy"]))) if both_ok else 0.0)
+        rec["agree"].append(out["cvxpy"][:2] == out["fast"][:2])
+        return out[order[-1][0]]
+
+    ctrl._solve = both
+    res = simulate(sc, ctrl, seed, T_sim=(steps + 1) * sc.mpc.Ts, progress=False)
+    skip = int(res.iterations[0])  # the first step compiles and verifies
+    return {
+        "fast_iter_ms": timing_summary(rec["fast"][skip:]),
+        "cvxpy_iter_ms": timing_summary(rec["cvxpy"][skip:]),
+        "clarabel_floor_ms": timing_summary(rec["floor"][skip:]),
+        "fast_iter_cpu_ms": timing_summary(rec["fast_cpu"][skip:]),
+        "cvxpy_iter_cpu_ms": timing_summary(rec["cvxpy_cpu"][skip:]),
+        "clarabel_floor_cpu_ms": timing_summary(rec["floor_cpu"][skip:]),
+        "max_abs_dU_fast_vs_cvxpy": float(max(rec["diff"], default=0.0)),
+        "status_agree": bool(all(rec["agree"])),
+        "n_rebuilds": fast.n_rebuilds,
+        "paper_iterations": res.iterations[1:],
+    }
+
+
+def _step_times(sc, steps, seed, fast: bool) -> tuple[dict, dict]:
+    """Wall and process-CPU time of ProbabilisticNMPC.step along a closed loop with one path
+    (item 2)."""
+    ctrl = ProbabilisticNMPC(sc)
+    if fast:
+        ctrl._solve = ClarabelFastPath.for_controller(ctrl).solve_as_controller
+    cpu, step = [], ctrl.step
+
+    def timed(*args):
+        c0 = time.process_time()
+        out = step(*args)
+        cpu.append(time.process_time() - c0)
+        return out
+
+    ctrl.step = timed
+    res = simulate(sc, ctrl, seed, T_sim=(steps + 1) * sc.mpc.Ts, progress=False)
+    return timing_summary(res.wall_time[1:]), timing_summary(cpu[1:])
+
+
+def time_steps(N: int, steps: int = 30, *, scenario="paper", seed: int = 0,
+               fast: bool = True) -> dict:
+    """Control-step times of the paper SQP setting with horizon N along a noisy closed loop
+    (first step excluded): ``{"wall_ms": {median, p90, max, mean}, "cpu_ms": {...}}`` (process
+    CPU time); used for the BLAS-threads study."""
+    N, steps = parse_horizons([N])[0], int(steps)
+    if steps < 2:
+        raise ValueError(f"steps must be an integer >= 2, got {steps!r}")
+    wall, cpu = _step_times(_scenario(scenario, N), steps, seed, fast)
+    return {"wall_ms": wall, "cpu_ms": cpu}
+
+
+def _casadi_solvers(ctrl) -> tuple[dict, dict]:
+    """IPOPT and fatrop NMPCs of ``ctrl``'s NLP; missing ones as messages."""
+    try:
+        from . import nlp
+    except ImportError as exc:
+        return {}, {"casadi": str(exc)}
+    solvers, skipped = {}, {}
+    for name in ("ipopt", "fatrop"):
+        try:
+            solvers[name] = nlp.CasadiNMPC(ctrl, name)
+        except Exception as exc:  # a plugin missing from this casadi build
+            skipped[name] = f"{type(exc).__name__}: {exc}"
+    return solvers, skipped
+
+
+def _deterministic(sc, steps, seed, casadi: bool) -> dict:
+    """Converged SQP, RTI, IPOPT and fatrop at the same states (item 3)."""
+    sc = sc.replace(obstacles=(), mpc=dataclasses.replace(sc.mpc, tol=1e-6))
+    conv = ProbabilisticNMPC(sc, NoTightening(), max_iter=50)
+    rti = ProbabilisticNMPC(sc, NoTightening(), max_iter=1)
+    for c in (conv, rti):
+        c._solve = ClarabelFastPath.for_controller(c).solve_as_controller
+    solvers, skipped = _casadi_solvers(conv) if casadi else ({}, {"casadi": "not requested"})
+    rec = {k: [] for k in ("conv", "rti", "conv_cpu", "rti_cpu", "it", "gap", "gap_rti",
+                           *solvers, *[f"{n}_cpu" for n in solvers])}
+    step_conv = conv.step
+
+    def step(x_hat, P_hat, d_hat, t):
+        F_prev = conv.F_prev.copy()
+        rti.F_prev = F_prev.copy()
+        c0 = time.process_time()
+        r_rti = rti.step(x_hat, P_hat, d_hat, t)
+        c1 = time.process_time()
+        r = step_conv(x_hat, P_hat, d_hat, t)
+        rec["conv_cpu"].append(time.process_time() - c1)
+        rec["rti_cpu"].append(c1 - c0)
+        rec["conv"].append(r.wall_time)
+        rec["rti"].append(r_rti.wall_time)
+        rec["it"].append(r.iterations)
+        _compare_nlp(solvers, skipped, rec, (x_hat, F_prev, d_hat, t), r.U, r_rti.U, conv)
+        return r
+
+    conv.step = step
+    simulate(sc, conv, seed, T_sim=(steps + 1) * sc.mpc.Ts, progress=False)
+    out = {"converged_step_ms": timing_summary(rec["conv"][1:]),
+           "rti_step_ms": timing_summary(rec["rti"][1:]),
+           "converged_step_cpu_ms": timing_summary(rec["conv_cpu"][1:]),
+           "rti_step_cpu_ms": timing_summary(rec["rti_cpu"][1:]),
+           "converged_iterations": np.asarray(rec["it"][1:])}
+    for name in ("ipopt", "fatrop"):
+        ok = name in solvers and name not in skipped and rec[name]
+        out[f"casadi_{name}_ms"] = timing_summary(rec[name][1:]) if ok else None
+        out[f"casadi_{name}_cpu_ms"] = timing_summary(rec[f"{name}_cpu"][1:]) if ok else None
+    out["gaps"] = (np.asarray(rec["gap"][1:]), np.asarray(rec["gap_rti"][1:]))
+    out["skipped"] = skipped
+    return out
+
+
+def _compare_nlp(solvers, skipped, rec, state, U_conv, U_rti, ctrl) -> None:
+    """Solve the NLP at ``state`` with each CasADi solver; record times and the gaps."""
+    x_hat, F_prev, d_hat, t = state
+    for name, s in solvers.items():
+        if name in skipped:
+            continue
+        try:
+            t0, c0 = time.perf_counter(), time.process_time()
+            U, _, stats = s.solve(x_hat, F_prev, d_hat, t)
+            rec[name].append(time.perf_counter() - t0)
+            rec[f"{name}_cpu"].append(time.process_time() - c0)
+            s.shift()
+        except RuntimeError as exc:
+            skipped[name] = f"solve failed: {' '.join(str(exc).split())[:300]}"
+            continue
+        if name == "ipopt" and stats["success"]:
+            from .nlp import discrete_cost
+
+            J_ip = discrete_cost(ctrl, x_hat, F_prev, d_hat, t, U)
+            scale = max(1.0, abs(J_ip))
+            rec["gap"].append((discrete_cost(ctrl, x_hat, F_prev, d_hat, t, U_conv) - J_ip) / scale)
+            rec["gap_rti"].append((discrete_cost(ctrl, x_hat, F_prev, d_hat, t, U_rti) - J_ip)
+                                  / scale)
+
+
+def _stats(a) -> dict:
+    a = np.asarray(a, float)
+    if a.size == 0:
+        return {"median": None, "max": None}
+    return {"median": float(np.median(a)), "max": float(np.max(a))}
+
+
+def _meta(scenario, horizons, steps, seed, wall) -> dict:
+    sc = load(scenario)
+    return {
+        "scenario": sc.name, "scenario_sha256": sc.sha256, "horizons": list(horizons),
+        "steps": steps, "seed": seed, "wall_time_s": wall,
+        "package_versions": package_versions(), "python": platform.python_version(),
+        "machine": platform.platform(), "cpu_count": os.cpu_count(),
+        "threads_env": {k: os.environ.get(k) for k in _THREAD_VARS},
+        "load_average_end": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        "labels": LABELS,
+        "notes": "first control step excluded; times are wall-clock [ms]; RTI = 1 SQP "
+                 "iteration per step, converged = SQP to tol 1e-6 (max 50 iterations)",
+    }
+
+
+def _one_horizon(scenario, N, steps, seed, casadi) -> dict:
+    sc = _scenario(scenario, N)
+    out = _paired_iterations(sc, steps, seed)
+    paper_it = out.pop("paper_iterations")
+    out["fast_step_ms"], out["fast_step_cpu_ms"] = _step_times(sc, steps, seed, fast=True)
+    out["cvxpy_step_ms"], out["cvxpy_step_cpu_ms"] = _step_times(sc, steps, seed, fast=False)
+    det = _deterministic(sc, steps, seed, casadi)
+    gaps, gaps_rti = det.pop("gaps")
+    conv_it = det.pop("converged_iterations")
+    out.update(det)
+    out["sqp_iterations"] = {
+        "paper_setting": {"mean": float(np.mean(paper_it)), "max": int(np.max(paper_it))},
+        "converged": {"mean": float(np.mean(conv_it)), "max": int(np.max(conv_it))},
+    }
+    out["gap_to_ipopt"] = {"converged": _stats(gaps), "rti": _stats(gaps_rti)}
+    return out
+
+
+def run_bench(horizons=(20, 40, 60), steps: int = 30, json_out=None, *, scenario="paper",
+              seed: int = 0, casadi: bool = True, progress=None) -> dict:
+    """Run the benchmark for each horizon; return (and optionally write) the issue-8 JSON.
+
+    Parameters
+    ----------
+    horizons : sequence of int or str
+        Horizons N (each >= 2), or ``"20,40,60"``.
+    steps : int
+        Timed control steps per measurement (>= 2; one more, untimed, is run first).
+    json_out : path or None
+        Write the result there as JSON.
+    scenario : str
+        Packaged scenario name or path (default ``"paper"``).
+    seed : int
+        Noise seed of the closed loops.
+    casadi : bool
+        Also time CasADi+IPOPT / fatrop (skipped, with the reason in ``skipped``, if absent).
+    progress : callable or None
+        Called with a one-line message before each horizon.
+
+    Returns
+    -------
+    dict
+        ``{"horizons": {"20": {...}, ...}, "reproduce_wall_s": None, "meta": {...}}``;
+        ``reproduce_wall_s`` is not measured here (null, never estimated).
+    """
+    horizons = parse_horizons(horizons)
+    if int(steps) != steps or steps < 2:
+        raise ValueError(f"steps must be an integer >= 2, got {steps!r}")
+    t0 = time.perf_counter()
+    load0 = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+    result = {"horizons": {}, "reproduce_wall_s": None}
+    for N in horizons:
+        if progress is not None:
+            progress(f"bench: N = {N}, {steps} steps")
+        result["horizons"][str(N)] = _one_horizon(scenario, N, int(steps), seed, casadi)
+    result["meta"] = _meta(scenario, horizons, int(steps), seed, time.perf_counter() - t0)
+    result["meta"]["load_average_start"] = load0
+    if json_out is not None:
+        path = Path(json_out)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(result, indent=1))
+    return result
+
+
+def _fmt(d, key="median") -> str:
+    return "-" if d is None or d.get(key) is None else f"{d[key]:.2f}"
+
+
+_ROWS = ("fast_iter_ms", "cvxpy_iter_ms", "clarabel_floor_ms", "fast_iter_cpu_ms",
+         "cvxpy_iter_cpu_ms", "clarabel_floor_cpu_ms", "fast_step_ms", "cvxpy_step_ms",
+         "fast_step_cpu_ms", "cvxpy_step_cpu_ms", "rti_step_ms", "rti_step_cpu_ms",
+         "converged_step_ms", "converged_step_cpu_ms", "casadi_ipopt_ms", "casadi_ipopt_cpu_ms",
+         "casadi_fatrop_ms")
+
+
+def format_table(result) -> str:
+    """Markdown table, one column per horizon: ``median (p90)`` of each timing [ms], then the
+    SQP iterations (mean) and the gaps to IPOPT (median)."""
+    hz = result["horizons"]
+    lines = ["| measurement | " + " | ".join(f"N = {N}" for N in hz) + " |",
+             "|---|" + "---|" * len(hz)]
+    for key in _ROWS:
+        cells = [f"{_fmt(r.get(key))} ({_fmt(r.get(key), 'p90')})" for r in hz.values()]
+        lines.append(f"| {key} | " + " | ".join(cells) + " |")
+    for mode in ("paper_setting", "converged"):
+        cells = [f"{r['sqp_iterations'][mode]['mean']:.2f} (max {r['sqp_iterations'][mode]['max']})"
+                 for r in hz.values()]
+        lines.append(f"| SQP iterations, {mode} | " + " | ".join(cells) + " |")
+    for mode in ("converged", "rti"):
+        g = [r["gap_to_ipopt"][mode] for r in hz.values()]
+        cells = ["-" if x["median"] is None else f"{x['median']:.1e} (max {x['max']:.1e})"
+                 for x in g]
+        lines.append(f"| gap to IPOPT, {mode} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def add_parser(subparsers) -> None:
+    """Register ``pmpc-edu bench [--horizons 20,40,60] [--steps K] [--json OUT]``."""
+    p = subparsers.add_parser("bench", help="time the fast path, cvxpy, Clarabel and CasADi")
+    p.add_argument("--horizons", default="20,40,60", help="comma-separated N (default 20,40,60)")
+    p.add_argument("--steps", type=int, default=30, help="timed control steps (default 30)")
+    p.add_argument("--json", dest="json_out", default=None, metavar="OUT", help="write JSON")
+    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    p.add_argument("--scenario", default="paper", help="scenario name or path (default paper)")
+    p.add_argument("--no-casadi", dest="casadi", action="store_false", help="skip CasADi")
+    p.set_defaults(func=run_cli)
+
+
+def run_cli(args) -> int:
+    """Run the bench from parsed arguments, print the table; return 0."""
+    import sys
+
+    result = run_bench(args.horizons, args.steps, args.json_out, scenario=args.scenario,
+                       seed=args.seed, casadi=args.casadi,
+                       progress=lambda m: print(m, file=sys.stderr))
+    print(format_table(result))
+    for N, r in result["horizons"].items():
+        for name, why in r.get("skipped", {}).items():
+            print(f"N = {N}: {name} skipped: {why}", file=sys.stderr)
+    return 0
