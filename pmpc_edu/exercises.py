@@ -323,3 +323,341 @@ def _grade_02_2(answer, p):
         "exp(-(d_u/m) s)/m over one held step.",
         mistakes=[(Ts / p.m, "Ts/m is forward Euler; ZOH integrates the decay of u over a step.")],
     )
+
+
+# --------------------------------------------------------------------------- lessons 03-05
+# (imports of the lessons' modules are local to the graders, so this block only appends)
+
+#: The D17 weights (SPEC D17) used by the lesson-05 exercises: Q on x, R on dF.
+_Q_D17 = np.array([10.0, 10.0, 5.0, 10.0, 30.0, 0.1])
+_R_D17 = np.full(NF, 6.0)
+
+
+def _open_loop_variance(p: USVParams, N: int, Ts: float, W_d, method: str = "rk4") -> np.ndarray:
+    """Variances (N+1,) of x from rest (x = 0, F = 0), Sigma0 = 0, K = 0 (paper Eq. (31))."""
+    from .covariance import propagate_covariance
+    from .discretize import euler, rk4_linearise
+
+    if method == "rk4":
+        _, A, B = rk4_linearise(np.zeros((N, NX)), np.zeros((N, NF)), p, Ts)
+    else:
+        A_c, B_c = jacobians(np.zeros(NX), np.zeros(NF), p)
+        A, B = (np.broadcast_to(M, (N,) + M.shape) for M in euler(A_c, B_c, Ts))
+    K = np.zeros((N, NF, NX))
+    return propagate_covariance(A, B, K, np.zeros((NX, NX)), B, W_d)[:, 0, 0]
+
+
+@_exercise(
+    "03.1",
+    "Open-loop variance of x [m^2] after 15 RK4 steps from rest: Sigma0 = 0, K = 0, W_d = 0.1 I.",
+    ("p",),
+)
+def _grade_03_1(answer, p):
+    p = _require_vehicle(p)
+    W_d = 0.1 * np.eye(NF)
+    var = _open_loop_variance(p, 16, 0.1, W_d)  # (17,): steps 0..16
+    value = _number("03.1", answer)
+    _compare(
+        "03.1",
+        value,
+        var[15],
+        rtol=1e-4,
+        hint="iterate Sigma <- A Sigma A^T + B_d W_d B_d^T fifteen times from Sigma = 0, with "
+        "(A, B_d) the RK4 Jacobians at rest (discretize.rk4_linearise), and read Sigma[0, 0].",
+        mistakes=[
+            (var[14], "that is the variance after 14 steps; apply the recursion 15 times."),
+            (var[16], "that is the variance after 16 steps; apply the recursion 15 times."),
+            (var[15] / 0.1, "the disturbance covariance is W_d = 0.1 I, not the identity."),
+            (np.sqrt(var[15]), "that is the standard deviation [m]; the question asks for the "
+             "variance [m^2]."),
+            (_open_loop_variance(p, 15, 0.1, W_d, "euler")[15], "that is forward Euler; "
+             "linearise the RK4 map (its B_d already moves the position within one step)."),
+        ],
+    )
+
+
+@_exercise("04.1", "Cantelli back-off factor kappa for eps = 0.05.", ())
+def _grade_04_1(answer):
+    from .tightening import Cantelli, Gaussian, VysochanskijPetunin
+
+    eps = 0.05
+    _compare(
+        "04.1",
+        _number("04.1", answer),
+        Cantelli().kappa(eps),
+        rtol=1e-6,
+        hint="set the Cantelli bound sigma^2 / (sigma^2 + a^2) equal to eps and solve for "
+        "a = kappa sigma.",
+        mistakes=[
+            (Gaussian().kappa(eps), "that is the Gaussian quantile, valid only for Gaussians."),
+            (VysochanskijPetunin().kappa(eps), "that is Vysochanskij-Petunin (unimodal only)."),
+            ((1 - eps) / eps, "that is kappa squared: take the square root."),
+            (np.sqrt(1 / eps), "that is the two-sided Chebyshev factor; Cantelli is one-sided."),
+            (np.sqrt(eps / (1 - eps)), "the ratio is upside down: kappa grows as eps shrinks."),
+        ],
+    )
+
+
+def _exponential_tail(kappa: float) -> float:
+    """Pr{Z >= kappa} for the standardised shifted exponential Z = E - 1, E ~ Exp(1)."""
+    from scipy.stats import expon
+
+    return float(expon.sf(1.0 + kappa))
+
+
+def _flags(key: str, answer, names: tuple[str, ...]) -> np.ndarray:
+    """Answer as booleans over ``names``: a collection of names or one 0/1 flag per name."""
+    if isinstance(answer, str):
+        answer = [answer]
+    items = list(answer) if isinstance(answer, (list, tuple, set, frozenset)) else None
+    if items and all(isinstance(a, str) for a in items):
+        picked = {a.strip().lower() for a in items}
+        unknown = picked - set(names)
+        if unknown:
+            raise AssertionError(f"{key}: expected names from {list(names)}, got {sorted(unknown)}")
+        return np.array([n in picked for n in names])
+    flags = _vector(key, answer, len(names))
+    if not np.all((flags == 0) | (flags == 1)):
+        raise AssertionError(f"{key}: expected one 0/1 (False/True) flag per formulation {names}")
+    return flags.astype(bool)
+
+
+@_exercise(
+    "04.2",
+    "Which tightenings (none, cantelli, gaussian, vp) hold for a shifted exponential, eps = 0.05?",
+    (),
+)
+def _grade_04_2(answer):
+    from .tightening import TIGHTENINGS
+
+    eps = 0.05
+    names = tuple(TIGHTENINGS)
+    kappa = {n: TIGHTENINGS[n]().kappa(eps) for n in names}
+    rate = {n: _exponential_tail(kappa[n]) for n in names}
+    expected = np.array([rate[n] <= eps for n in names])
+    got = _flags("04.2", answer, names)
+    why = {
+        "none": "kappa = 0 constrains the mean only; here Pr{Z >= 0} = exp(-1).",
+        "cantelli": "Cantelli assumes nothing but a finite variance.",
+        "gaussian": f"the Gaussian quantile assumes a Gaussian; compare exp(-(1 + "
+        f"{kappa['gaussian']:.3f})) with eps.",
+        "vp": "Vysochanskij-Petunin assumes a unimodal distribution: is the exponential one?",
+    }
+    for n, g, e in zip(names, got, expected, strict=True):
+        if g != e:
+            raise AssertionError(
+                f"04.2: look again at {n!r}. Hint: {why[n]} For Z = E - 1 the violation rate is "
+                "Pr{Z >= kappa} = exp(-(1 + kappa))."
+            )
+
+
+def _terminal_setting(p: USVParams, terminal_eps: float):
+    """(A_aug, B_aug, P_f, K_lqg) at rest on the paper heading pi/4, Ts = 0.1, D17 weights."""
+    from .discretize import augment, rk4_linearise
+    from .terminal import terminal_weight
+
+    x = np.zeros(NX)
+    x[2] = np.pi / 4
+    _, A_d, B_d = rk4_linearise(x, np.zeros(NF), p, 0.1)
+    A, B = augment(A_d, B_d)
+    Q_xi = np.diag(np.concatenate([_Q_D17, np.zeros(NF)]))
+    P_f, K = terminal_weight(A, B, Q_xi, np.diag(_R_D17), terminal_eps)
+    return A, B, P_f, K
+
+
+def _rho(M) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(M))))
+
+
+@_exercise(
+    "05.1",
+    "Spectral radius of A + B K_lqg (augmented, at rest on heading pi/4) for terminal_eps = 0.05.",
+    ("p",),
+)
+def _grade_05_1(answer, p):
+    p = _require_vehicle(p)
+    eps = 0.05
+    A, B, _, K = _terminal_setting(p, eps)
+    rho = _rho(A + B @ K)
+    _compare(
+        "05.1",
+        _number("05.1", answer),
+        rho,
+        rtol=1e-6,
+        hint="take K_lqg from terminal.terminal_weight(A_aug, B_aug, blkdiag(Q, 0), R, 0.05) and "
+        "the largest |eigenvalue| of A_aug + B_aug @ K_lqg.",
+        mistakes=[
+            (np.sqrt(1 + eps) * rho, "that is the scaled loop sqrt(1 + eps)(A + BK); the "
+             "question asks for the real closed loop A + BK."),
+            (1.0, "1 is the plain DARE (terminal_eps = 0) or the open loop: the null(T) thrust "
+             "mode stays marginal."),
+            (_rho(A - B @ K), "sign convention: dF = K xi with K = -G, so the loop is A + BK."),
+        ],
+    )
+
+
+@_exercise(
+    "05.2",
+    "Terminal cost-to-go xi^T P_f xi of a 1 m north error (terminal_eps = 0.05, as in 05.1).",
+    ("p",),
+)
+def _grade_05_2(answer, p):
+    import warnings
+
+    p = _require_vehicle(p)
+    _, _, P_f, _ = _terminal_setting(p, 0.05)
+    mistakes = [(_Q_D17[0], "that is the stage weight Q[0, 0] of one step only; P_f adds up the "
+                 "whole LQ tail.")]  # fmt: skip
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            plain = _terminal_setting(p, 0.0)[2][0, 0]
+        mistakes.append((plain, "that is the plain DARE (terminal_eps = 0); scale the pair by "
+                         "sqrt(1.05) first."))  # fmt: skip
+    except ValueError:  # the plain DARE may have no numerical solution for this vehicle
+        pass
+    _compare(
+        "05.2",
+        _number("05.2", answer),
+        P_f[0, 0],
+        rtol=1e-6,
+        hint="with xi = (1, 0, ..., 0) the cost-to-go xi^T P_f xi is the entry P_f[0, 0].",
+        mistakes=mistakes,
+    )
+
+
+# --------------------------------------------------------------------------- lessons 06-09
+# (imports local to the graders, as for lessons 03-05, so this block only appends)
+
+
+@_exercise("06.1", "Scalar decision variables of the subproblem (no obstacles) for N = 15.", ())
+def _grade_06_1(answer):
+    from .subproblem import Subproblem
+
+    N = 15
+    sub = Subproblem.build(N, np.ones(NX), np.ones(NF), np.eye(NX + NF))
+    expected = sum(v.size for v in sub.problem.variables())  # X, U, dU (DESIGN.md)
+    _compare(
+        "06.1",
+        _number("06.1", answer),
+        expected,
+        rtol=0.0,
+        atol=1e-9,
+        hint="count the entries of the three variables: states X (N+1, 6), thrusts U (N, 4) and "
+        "increments dU (N, 4).",
+        mistakes=[
+            (N * NF, "the increments are not the only variables: states and thrusts are too."),
+            ((N + 1) * NX + N * NF, "the thrusts F and the increments dF are both variables."),
+            (N * (NX + 2 * NF), "the states run from x_0 to x_N: N + 1 of them."),
+            (2 * N * NF, "the states are variables too (tied to the inputs by equalities)."),
+        ],
+    )
+
+
+def _sqp_start_plans(p: USVParams):
+    """(controller, 1-iteration plan, converged plan) at the paper start of lesson 07."""
+    import dataclasses
+
+    from .controller import ProbabilisticNMPC
+    from .scenarios import load
+    from .tightening import NoTightening
+
+    paper = load("paper")
+    sc = paper.replace(usv=p, obstacles=(), mpc=dataclasses.replace(paper.mpc, tol=1e-7))
+    plans = []
+    for max_iter in (1, 50):
+        ctrl = ProbabilisticNMPC(sc, NoTightening(), max_iter=max_iter)
+        plans.append(ctrl.step(sc.x0, np.zeros((NX, NX)), sc.noise.d_mean, 0.0).U)
+    return ctrl, sc, plans
+
+
+@_exercise(
+    "07.1",
+    "NLP cost gap J(1 SQP iteration) - J(converged) at the paper start (lesson 07 settings).",
+    ("p",),
+)
+def _grade_07_1(answer, p):
+    try:
+        from .nlp import discrete_cost
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise ImportError("check('07.1') needs casadi: pip install -e '.[lessons]'") from exc
+
+    value = _number("07.1", answer)  # parse first: the SQP below takes a moment
+    ctrl, sc, (U_1, U_conv) = _sqp_start_plans(_require_vehicle(p))
+    J_1, J_conv = (discrete_cost(ctrl, sc.x0, np.zeros(NF), sc.noise.d_mean, 0.0, U)
+                   for U in (U_1, U_conv))  # fmt: skip
+    gap = J_1 - J_conv
+    _compare(
+        "07.1",
+        value,
+        gap,
+        rtol=1e-4,
+        hint="evaluate discrete_cost for the plan after one iteration (max_iter=1) and for the "
+        "converged plan, and subtract.",
+        mistakes=[
+            (-gap, "the sign: one iteration costs more than the converged plan."),
+            (J_1 / J_conv, "that is the ratio of the costs; the question asks for the difference."),
+            (gap / J_conv, "that is the relative gap; the question asks for the difference."),
+        ],
+    )
+
+
+@_exercise("08.1", "Time to collision [s] of the head-on encounter of lesson 08.", ("p",))
+def _grade_08_1(answer, p):
+    from .obstacles import Obstacle, time_to_collision
+
+    p = _require_vehicle(p)
+    ob = Obstacle("head-on", (20.0, 0.0), velocity=(-0.5, 0.0), radius=1.0)
+    t_c = time_to_collision((0.0, 0.0), (1.5, 0.0), p.r_A, [ob])[0]
+    R = p.r_A + ob.radius
+    _compare(
+        "08.1",
+        _number("08.1", answer),
+        t_c,
+        rtol=1e-6,
+        hint="contact is when the centres are R = r_A + r_o apart; they close at the relative "
+        "speed |v_A - v_B|.",
+        mistakes=[
+            (20.0 / 2.0, "that is when the centres meet; contact happens R = r_A + r_o earlier."),
+            ((20.0 - ob.radius) / 2.0, "the ego vehicle has a radius too: R = r_A + r_o."),
+            ((20.0 - R) / 1.5, "the obstacle moves toward you: use the relative speed 2 m/s."),
+            ((20.0 - R) / 1.0, "head-on, the speeds add: the relative speed is 1.5 + 0.5 m/s."),
+        ],
+    )
+
+
+@_exercise(
+    "09.1",
+    "Observer steps until the DOB error falls below 5% (tau = 0.5 s, Ts = 0.1 s).",
+    ("p",),
+)
+def _grade_09_1(answer, p):
+    from .estimation import observable_subspace, observer_error_matrix
+
+    p = _require_vehicle(p)
+    Ts, tau = 0.1, 0.5
+    U = observable_subspace(p)
+    Lam_U = U.T @ observer_error_matrix(p, Ts, tau) @ U  # the error dynamics on row(T)
+    rate = float(np.max(np.abs(np.linalg.eigvals(Lam_U))))
+    steps = 0
+    while rate**steps >= 0.05:
+        steps += 1
+    _compare(
+        "09.1",
+        _number("09.1", answer),
+        steps,
+        rtol=0.0,
+        atol=1e-9,
+        hint="on the observable subspace the error shrinks by the eigenvalue 1 - Ts/tau per "
+        "step: find the first k with (1 - Ts/tau)^k < 0.05.",
+        mistakes=[
+            (steps - 1, "at that step the error is still above 5%: take the first k below it."),
+            (
+                np.ceil(np.log(20.0) * tau / Ts),
+                "that is the continuous-time decay exp(-k Ts/tau) (or 3 tau); the discrete "
+                "observer contracts by 1 - Ts/tau per step.",
+            ),
+            (tau / Ts, "tau/Ts steps is one time constant, not 5%."),
+            (0.0, "the eigenvalue 1 belongs to null(T), where there is no error to remove."),
+        ],
+    )
