@@ -44,7 +44,7 @@ from .discretize import augment, rk4_linearise, rk4_step
 from .params import NF, NX
 from .reference import wrap_angle
 from .subproblem import OBSTACLE_FORMS, Subproblem
-from .terminal import terminal_weight
+from .terminal import steady_state_covariance, terminal_set_level, terminal_weight
 from .tightening import Cantelli, NoTightening, Tightening
 from .validation import as_array, check_eps, check_psd
 
@@ -163,6 +163,7 @@ class ProbabilisticNMPC:
         max_iter: int | None = None,
         solver_options: dict | None = None,
         fast: bool = True,
+        terminal_set: bool = False,
     ):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -206,7 +207,11 @@ class ProbabilisticNMPC:
             n_obs=n_obs,
             obstacle_form=obstacles,
             input_bounds=self.probabilistic,
+            terminal_set=terminal_set,
         )
+        self.terminal_set = terminal_set
+        if terminal_set:
+            self.Sigma_bar = self._stationary_covariance()
         self._clock = {}
         self.fast = None
         if fast:
@@ -223,6 +228,21 @@ class ProbabilisticNMPC:
         _, A_d, B_d = rk4_linearise(x_ref[None], np.zeros((1, NF)), self.p, self.Ts)
         A_aug, B_aug = augment(A_d[0], B_d[0])
         return terminal_weight(A_aug, B_aug, self.Q_xi, self.R, self.scenario.mpc.terminal_eps)
+
+    def _stationary_covariance(self):
+        """Sigma_bar of (31) under K_lqg at the reference linearisation (SPEC §7.1, §7.3)."""
+        x_ref = np.zeros(NX)
+        x_ref[2] = self.scenario.reference.heading
+        _, A_d, B_d = rk4_linearise(x_ref[None], np.zeros((1, NF)), self.p, self.Ts)
+        A_aug, B_aug = augment(A_d[0], B_d[0])
+        return steady_state_covariance(A_aug, B_aug, self.K_lqg, disturbance_input_aug(B_d[0]),
+                                       self.scenario.noise.W_d)
+
+    def terminal_level(self, d_hat) -> float:
+        """alpha of the terminal set for the thrust F_ss = -d_hat (SPEC §7.3)."""
+        kappa = self.tightening.kappa(self.eps)
+        return terminal_set_level(self.P_f, self.K_lqg, self.scenario.mpc.F_max,
+                                  -np.asarray(d_hat, float), self.Sigma_bar, kappa)
 
     def reset(self) -> None:
         """Forget the warm start (previous plan) and the previous thrust."""
@@ -432,6 +452,9 @@ class ProbabilisticNMPC:
         if N > 1:
             sub.par["q_ref"].value = ref[1:N] * cfg.Q
         sub.par["p_ref"].value = self.P_f @ xi_ref
+        if self.terminal_set:
+            sub.par["xi_ref"].value = xi_ref
+            sub.par["sqrt_alpha"].value = np.sqrt(self.terminal_level(d_hat))
         if self.U_prev is None:
             U_bar = np.tile(self.F_prev, (N, 1))
         else:

@@ -76,8 +76,9 @@ class Subproblem:
         obstacle_form: str = "penalty",
         input_bounds: bool = True,
         slack_weight: float = 1e4,
+        terminal_set: bool = False,
     ) -> Subproblem:
-        """Build the problem once.
+        r"""Build the problem once.
 
         Parameters
         ----------
@@ -98,6 +99,10 @@ class Subproblem:
             Impose the (tightened) thrust box (the traditional NMPC has none, SPEC D10).
         slack_weight : float
             Exact-penalty weight on the slacks of the half-planes and of the state rows.
+        terminal_set : bool
+            Add the ellipsoidal terminal set (paper Eq. (15), SPEC §7.3) as a second-order cone
+            :math:`\|L_f^T(\xi_N - \xi^{ref}_N)\|_2 \le \sqrt{\alpha}`, :math:`P_f = L_fL_f^T`,
+            with parameters ``xi_ref`` (10,) and ``sqrt_alpha``.
         """
         if obstacle_form not in OBSTACLE_FORMS:
             raise ValueError(
@@ -142,6 +147,11 @@ class Subproblem:
             cost -= 2 * cp.sum(cp.multiply(par["q_ref"], X[1:N]))
         xi_N = cp.hstack([X[N], U[N - 1]])  # terminal (SPEC D5): xi_N = (x_N, F_{N-1})
         cost += cp.quad_form(xi_N, 0.5 * (P_f + P_f.T)) - 2 * par["p_ref"] @ xi_N
+        if terminal_set:  # (xi_N - xi_ref)' P_f (xi_N - xi_ref) <= alpha as an SOC
+            L_f = np.linalg.cholesky(0.5 * (P_f + P_f.T))
+            par["xi_ref"] = cp.Parameter(NX + NF, name="xi_ref")
+            par["sqrt_alpha"] = cp.Parameter(nonneg=True, name="sqrt_alpha")
+            cons.append(cp.norm(L_f.T @ (xi_N - par["xi_ref"]), 2) <= par["sqrt_alpha"])
 
         slack = None
         if n_obs:

@@ -196,3 +196,37 @@ def test_fatrop_and_ipopt_solve_the_same_nlp(scenario):
     assert all(st["success"] for _, _, st in sols.values())
     np.testing.assert_allclose(sols["fatrop"][0], sols["ipopt"][0], atol=1e-5)
     np.testing.assert_allclose(sols["fatrop"][1][0], x)  # X starts at x_hat
+
+
+@pytest.mark.parametrize("fast", [False, True])
+def test_terminal_set_is_an_soc_and_holds(scenario, fast):
+    """The optional ellipsoidal terminal set (paper Eq. (15)): a DPP second-order cone that the
+    plan's terminal error satisfies, with alpha from terminal_set_level."""
+    ctrl = ProbabilisticNMPC(scenario, terminal_set=True, fast=fast, max_iter=1)
+    assert ctrl.sub.problem.is_dcp(dpp=True)
+    alpha = ctrl.terminal_level(D_HAT)
+    assert 0 < alpha < np.inf
+    # near the target (the ramp's end, zero velocity reference), slightly off and moving
+    t, x = 60.0, np.array([49.8, 50.1, np.pi / 4 + 0.02, 0.05, 0.0, 0.0])
+    end = scenario.reference(t)
+    x[:2] = end[:2] + x[:2] - 50.0
+    ctrl.F_prev = -D_HAT.copy()
+    r = ctrl.step(x, P_HAT, D_HAT, t)
+    assert not r.fallback, r.solver_status
+    xi_N = np.concatenate([ctrl.sub.X.value[-1], ctrl.sub.U.value[-1]])
+    _, xi_ref = ctrl._reference(t, x[2], D_HAT)
+    e = xi_N - xi_ref
+    assert e @ ctrl.P_f @ e <= alpha * (1 + 1e-6)
+    # make it bind: a level half the unconstrained plan's terminal cost
+    free = ProbabilisticNMPC(scenario, max_iter=1, fast=fast)
+    free.F_prev = -D_HAT.copy()
+    free.step(x, P_HAT, D_HAT, t)
+    e_free = np.concatenate([free.sub.X.value[-1], free.sub.U.value[-1]]) - xi_ref
+    level = 0.5 * e_free @ free.P_f @ e_free
+    tight = ProbabilisticNMPC(scenario, terminal_set=True, fast=fast, max_iter=1)
+    tight.terminal_level = lambda d_hat: level
+    tight.F_prev = -D_HAT.copy()
+    r = tight.step(x, P_HAT, D_HAT, t)
+    assert not r.fallback
+    e = np.concatenate([tight.sub.X.value[-1], tight.sub.U.value[-1]]) - xi_ref
+    assert e @ tight.P_f @ e <= level * (1 + 1e-6)
