@@ -340,7 +340,9 @@ class ProbabilisticNMPC:
                 ctx["centres"][o] = centres
                 n, gi = obs.halfplane_terms(p_bar, centres, R_o, margin)
             n_x[o], n_y[o], g[o] = n[:, 0], n[:, 1], gi
-        sub.par["n_x"].value, sub.par["n_y"].value, sub.par["g"].value = n_x, n_y, g
+        sub.set("n_x", n_x)
+        sub.set("n_y", n_y)
+        sub.set("g", g)
 
     def _solve(self):
         """Solve the compiled problem with Clarabel; return (ok, status, solver_time)."""
@@ -406,15 +408,15 @@ class ProbabilisticNMPC:
         centre = U_bar
         if sub.input_bounds:
             bound = np.maximum(cfg.F_max - margins_u, 0.0)
-            sub.par["u_bound"].value = bound
+            sub.set("u_bound", bound)
             # the trust region is centred on the nominal projected into the new box, so a
             # margin that grew since the nominal was planned cannot make the QP infeasible
             centre = np.clip(U_bar, -bound, bound)
         if sub.n_state_rows:
             ctx["x_bound"] = self.b_state[None, :] - margins_x
-            sub.par["x_bound"].value = ctx["x_bound"]
+            sub.set("x_bound", ctx["x_bound"])
         self._obstacle_params(X_bar, t, ctx, Sigma_x)
-        sub.par["U_bar"].value = centre
+        sub.set("U_bar", centre)
         clock["parameters"] += time.perf_counter() - tic
         return X_bar, unc
 
@@ -447,14 +449,14 @@ class ProbabilisticNMPC:
             P_hat, d_hat = np.zeros((NX, NX)), np.zeros(NF)
         N, sub, cfg = self.N, self.sub, self.scenario.mpc
         ref, xi_ref = self._reference(t, x_hat[2], d_hat)
-        sub.par["x0"].value = x_hat
-        sub.par["F_prev"].value = self.F_prev
+        sub.set("x0", x_hat)
+        sub.set("F_prev", self.F_prev)
         if N > 1:
-            sub.par["q_ref"].value = ref[1:N] * cfg.Q
-        sub.par["p_ref"].value = self.P_f @ xi_ref
+            sub.set("q_ref", ref[1:N] * cfg.Q)
+        sub.set("p_ref", self.P_f @ xi_ref)
         if self.terminal_set:
-            sub.par["xi_ref"].value = xi_ref
-            sub.par["sqrt_alpha"].value = np.sqrt(self.terminal_level(d_hat))
+            sub.set("xi_ref", xi_ref)
+            sub.set("sqrt_alpha", np.sqrt(self.terminal_level(d_hat)))
         if self.U_prev is None:
             U_bar = np.tile(self.F_prev, (N, 1))
         else:
@@ -468,7 +470,7 @@ class ProbabilisticNMPC:
         it = 0
         for it in range(1, self.max_iter + 1):
             X_bar, unc = self._linearise(x_hat, U_bar, d_hat, P_hat, t, ctx)
-            sub.par["trust"].value = trust
+            sub.set("trust", trust)
             ok, solver_status, ts = self._solve()
             solve_time += ts
             if not ok:

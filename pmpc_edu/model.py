@@ -15,6 +15,8 @@ a whole horizon in one call.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .params import NF, NX, USVParams
@@ -97,6 +99,8 @@ def dynamics(x, F, d=None, p: USVParams | None = None) -> np.ndarray:
     if F.shape[-1] != NF:
         raise ValueError(f"F must have last dimension {NF}, got shape {F.shape}")
     Fin = F if d is None else F + np.asarray(d, dtype=float)
+    if x.ndim == 1 and Fin.ndim == 1:
+        return _dynamics_point(x, Fin, p)
     tau = Fin @ thruster_matrix(p).T
     psi, u, v, r = x[..., 2], x[..., 3], x[..., 4], x[..., 5]
     c, s = np.cos(psi), np.sin(psi)
@@ -110,6 +114,25 @@ def dynamics(x, F, d=None, p: USVParams | None = None) -> np.ndarray:
     dx[..., 4] = (tau[..., 1] - m * u * r - p.d_v * v - p.d_vr * r) / m
     dx[..., 5] = (tau[..., 2] - p.d_rv * v - p.d_r * r) / Izz
     return dx
+
+
+def _dynamics_point(x: np.ndarray, F: np.ndarray, p: USVParams) -> np.ndarray:
+    """The same right-hand side for one point, in scalar arithmetic (the controller's rollouts
+    call it ~10^5 times per run; numpy's per-call overhead dominates at this size)."""
+    _, _, psi, u, v, r = x.tolist()
+    F1, F2, F3, F4 = F.tolist()
+    W, L, m = p.W_hull, p.L_hull, p.m
+    X, Y = F1 + F2, -(F3 + F4)
+    N = 0.5 * (W * (F2 - F1) + L * (F4 - F3))
+    c, s = math.cos(psi), math.sin(psi)
+    return np.array([
+        u * c - v * s,
+        u * s + v * c,
+        r,
+        (X + m * v * r - p.d_u * u) / m,
+        (Y - m * u * r - p.d_v * v - p.d_vr * r) / m,
+        (N - p.d_rv * v - p.d_r * r) / p.Izz,
+    ])
 
 
 def jacobians(x, F=None, p: USVParams | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -193,7 +193,20 @@ class Subproblem:
         for k in range(N):
             self.par["A"][k].save_value(np.array(A[k]))
             self.par["B"][k].save_value(np.array(B[k]))
-        self.par["c"].value = c
+        self.set("c", c)
+
+    def set(self, name: str, value) -> None:
+        """Write a parameter by name, checking shape, finiteness and sign once here and
+        storing it with ``Parameter.save_value`` (cvxpy's own validation costs ~36 us a write)."""
+        param = self.par[name]
+        arr = np.asarray(value, dtype=float)
+        if arr.shape != param.shape:
+            raise ValueError(f"parameter {name} must have shape {param.shape}, got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"parameter {name} must hold finite numbers only")
+        if param.is_nonneg() and np.any(arr < 0):
+            raise ValueError(f"parameter {name} must be >= 0")
+        param.save_value(arr.copy() if arr.ndim else arr)
 
     def parameters(self) -> list[cp.Parameter]:
         """All parameters, flat."""

@@ -131,3 +131,13 @@ def test_shape_errors():
 
 def test_ego_radius():
     assert P.r_A == pytest.approx(0.5 * np.sqrt(1.2**2 + 0.6**2))
+
+
+@settings(max_examples=200, deadline=None)
+@given(states, thrusts, arrays(float, 4, elements=st.floats(-10, 10)),
+       st.sampled_from([P, P_COUPLED]))
+def test_point_dynamics_equal_batched(x, F, d, p):
+    """The scalar single-point path and the batched path are the same equations."""
+    single = dynamics(x, F, d, p)
+    batched = dynamics(x[None], F[None], d[None], p)[0]
+    np.testing.assert_allclose(single, batched, rtol=1e-13, atol=1e-12)

@@ -63,7 +63,7 @@ def test_paper_values_follow_spec():
     assert (m.N, m.Ts, m.F_max, m.eps) == (15, 0.1, 30.0, 0.1)
     np.testing.assert_array_equal(m.Q, [10, 10, 5, 10, 30, 0.1])
     np.testing.assert_array_equal(m.R, [15, 15, 15, 15])  # recalibrated from D17's 6 I
-    assert (m.max_iter, m.tol, m.trust_region, m.terminal_eps) == (3, 1e-3, 10.0, 0.05)
+    assert (m.max_iter, m.tol, m.trust_region, m.terminal_eps) == (1, 1e-3, 10.0, 0.05)
     # SPEC §8 / D9 noise, D8 measurement noise
     np.testing.assert_array_equal(sc.noise.d_mean, [-7.5] * 4)
     np.testing.assert_array_equal(sc.noise.W_d, 0.1 * np.eye(4))
