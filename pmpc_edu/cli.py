@@ -148,13 +148,25 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
+def _add_montecarlo_parser(subparsers) -> None:
+    from .montecarlo import add_parser
+
+    add_parser(subparsers)
+
+
 def _add_bench_parser(subparsers) -> None:
     from .bench import add_parser
 
     add_parser(subparsers)
 
 
-_COMMANDS = (_add_scenario_parser, _add_simulate_parser, _add_reproduce_parser, _add_bench_parser)
+_COMMANDS = (
+    _add_scenario_parser,
+    _add_simulate_parser,
+    _add_reproduce_parser,
+    _add_montecarlo_parser,
+    _add_bench_parser,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

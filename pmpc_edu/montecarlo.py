@@ -1,0 +1,474 @@
+r"""Monte Carlo comparison of chance-constraint formulations (issue 7, SPEC D13, D14).
+
+For every *combination* (tightening, eps, obstacle form) the same R seeded closed loops are run:
+run i uses the child ``numpy.random.SeedSequence(seed).spawn(R)[i]`` in every combination
+(common random numbers), so any run can be replayed alone with :func:`replay`. Rates are
+measured as SPEC D14 defines them:
+
+* ``input`` - a correctness count that must be 0: commanded thrust outside its stage-0 tightened
+  box (tolerance 1e-6 N, :func:`pmpc_edu.metrics.input_violations`);
+* ``state`` (scenarios with state rows, e.g. ``channel``) - trials are every (step, row) imposed
+  at stage 1, whatever kappa (``none`` has trials too); an event is the realised
+  :math:`x_{k+1}` outside the *nominal* bound (:func:`pmpc_edu.metrics.state_violations`);
+* ``obstacle`` (scenarios with obstacles) - trials are steps x obstacles, an event is a realised
+  separation :math:`< 0` at :math:`x_{k+1}`.
+
+Each family is pooled over rows and runs, with per-row results (``rows``), "any row in a step"
+(``any_row``) and per-run rates (``per_run``), each with a 95 % Clopper-Pearson interval next to
+eps (plus a between-run Student-t interval, see :func:`pool_family`). Workers are spawned
+processes (``spawn`` start method, BLAS/OpenMP threads set to 1), so a script that calls
+:func:`run_montecarlo` with ``jobs > 1`` needs the ``if __name__ == "__main__":`` guard.
+``--randomise`` draws, per run and from the run's own generator (spawn key
+``(i, 2)``, independent of the noise streams ``(i, 0), (i, 1)`` used by
+:func:`pmpc_edu.simulate.noise_realisation`), the ranges in :data:`RANDOMISE_RANGES`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import os
+import sys
+import time
+import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+from . import metrics
+from . import obstacles as obs
+from .controller import ProbabilisticNMPC
+from .params import NoiseParams
+from .simulate import package_versions, simulate
+from .subproblem import OBSTACLE_FORMS
+from .tightening import get_tightening
+from .validation import check_eps, check_positive
+
+__all__ = [
+    "Combination", "RANDOMISE_RANGES", "make_combinations", "run_seed", "randomise_scenario",
+    "replay", "run_montecarlo", "rate_summary", "pool_family", "table", "add_parser", "run_cli",
+]
+
+#: Per-run randomisation of ``--randomise`` (uniform draws; obstacles around the scenario's).
+RANDOMISE_RANGES = {
+    "d_mean": {"low": -9.0, "high": -6.0, "unit": "N",
+               "note": "current mean, one draw applied to all four thrusters"},
+    "obstacle_position": {"half_width": 1.0, "unit": "m",
+                          "note": "scenario position + U[-1, 1] per axis"},
+    "obstacle_velocity": {"half_width": 0.1, "unit": "m/s",
+                          "note": "moving obstacles only: velocity + U[-0.1, 0.1] per axis"},
+}
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@dataclasses.dataclass(frozen=True)
+class Combination:
+    """One formulation: tightening name (canonical), eps in (0, 1), obstacle form."""
+
+    tightening: str
+    eps: float
+    obstacles: str = "penalty"
+
+    def __post_init__(self):
+        object.__setattr__(self, "tightening", get_tightening(self.tightening).name)
+        object.__setattr__(self, "eps", check_eps("eps", self.eps))
+        if self.obstacles not in OBSTACLE_FORMS:
+            raise ValueError(f"obstacles must be one of {OBSTACLE_FORMS}, got {self.obstacles!r}")
+
+    def controller(self, scenario) -> ProbabilisticNMPC:
+        """The probabilistic controller of this combination on ``scenario``."""
+        return ProbabilisticNMPC(scenario, get_tightening(self.tightening), eps=self.eps,
+                                 obstacles=self.obstacles)
+
+
+def make_combinations(tightenings, eps_values, obstacle_forms=("penalty",), scenario=None):
+    """All combinations, validated before any run (duplicates removed, order kept).
+
+    Raises ``ValueError`` for an unknown tightening (:func:`get_tightening`), an eps outside
+    (0, 1), an obstacle form not in ``OBSTACLE_FORMS``, an empty list, or (given ``scenario``)
+    anything the controller refuses to build.
+    """
+    out = list(dict.fromkeys(Combination(t, e, o) for t in tightenings for e in eps_values
+                             for o in obstacle_forms))
+    if not out:
+        raise ValueError("need at least one tightening, one eps and one obstacle form")
+    for combo in out:
+        get_tightening(combo.tightening).kappa(combo.eps)
+        if scenario is not None:
+            combo.controller(scenario)
+    return out
+
+
+def run_seed(seed: int, run_index: int) -> np.random.SeedSequence:
+    """A fresh copy of ``SeedSequence(seed).spawn(R)[run_index]`` (independent of R)."""
+    return np.random.SeedSequence(seed, spawn_key=(int(run_index),))
+
+
+def randomise_scenario(scenario, rng: np.random.Generator):
+    """Scenario with the current mean and the obstacles drawn per :data:`RANDOMISE_RANGES`.
+
+    * current mean: one draw ``U[-9, -6]`` N applied to all four thrusters (scenario: -7.5);
+    * every obstacle position: the scenario's + ``U[-1, 1]`` m per axis;
+    * moving obstacles' velocity: the scenario's + ``U[-0.1, 0.1]`` m/s per axis (static ones
+      stay static); radius, gain and rho unchanged.
+
+    Returns ``(scenario, drawn)``; ``drawn`` is a JSON-ready dict of the values used.
+    """
+    rr = RANDOMISE_RANGES
+    d = float(rng.uniform(rr["d_mean"]["low"], rr["d_mean"]["high"]))
+    nz = scenario.noise
+    noise = NoiseParams(d_mean=np.full(4, d), W_d=nz.W_d, R_v=nz.R_v)
+    drawn, new_obs = {"d_mean": d, "obstacles": {}}, []
+    for ob in scenario.obstacles:
+        pos = ob.position + rng.uniform(-1, 1, 2) * rr["obstacle_position"]["half_width"]
+        vel = np.array(ob.velocity, float)
+        if np.any(vel):
+            vel = vel + rng.uniform(-1, 1, 2) * rr["obstacle_velocity"]["half_width"]
+        new_obs.append(dataclasses.replace(ob, position=pos, velocity=vel))
+        drawn["obstacles"][ob.name] = {"position": pos.tolist(), "velocity": vel.tolist()}
+    return scenario.replace(noise=noise, obstacles=tuple(new_obs)), drawn
+
+
+def _counts(flags: np.ndarray, names) -> dict:
+    """Per-row and any-row counts of a boolean (steps, rows) event array."""
+    return {
+        "rows": {n: {"violations": int(flags[:, i].sum()), "trials": int(flags.shape[0])}
+                 for i, n in enumerate(names)},
+        "any_row": {"violations": int(flags.any(axis=1).sum()), "trials": int(flags.shape[0])},
+    }
+
+
+def _run_row(result, scenario, run_index: int) -> dict:
+    """The per-run row of the JSON (no timings, so it is reproducible)."""
+    inp = metrics.input_violations(result, scenario.mpc.F_max)
+    _, collisions = metrics.min_separation(result, scenario)
+    n = len(result.F)
+    row = {
+        "run_index": int(run_index),
+        **metrics.iae(result),
+        "input": {"violations": inp["violations_tightened"],
+                  "violations_nominal": inp["violations_nominal"],
+                  "trials": inp["input_trials"], "steps": n},
+        "state": metrics.state_violations(result, scenario),
+        "collisions": collisions,
+        "margin_x_mean": float(result.margins_x.mean()) if result.margins_x.size else None,
+        "margin_u_mean": float(result.margins_u.mean()) if n else None,
+        "fallbacks": int(np.sum(result.fallback)),
+    }
+    if scenario.obstacles:
+        sep = np.stack([obs.separation(result.x[1:, :2], ob, result.t[1:], scenario.usv.r_A)
+                        for ob in scenario.obstacles], axis=1)
+        row["obstacle"] = _counts(sep < 0.0, [ob.name for ob in scenario.obstacles])
+    return row
+
+
+def replay(scenario, combination: Combination, seed: int, run_index: int, *, T_sim=None,
+           randomise: bool = False):
+    """Replay run ``run_index`` of a Monte Carlo alone.
+
+    Returns ``(row, result)``: the per-run row exactly as in the JSON ``per_run`` list and the
+    :class:`pmpc_edu.simulate.SimResult` of the run.
+    """
+    drawn = None
+    if randomise:
+        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(run_index), 2)))
+        scenario, drawn = randomise_scenario(scenario, rng)
+    result = simulate(scenario, combination.controller(scenario), run_seed(seed, run_index),
+                      T_sim=T_sim, progress=False)
+    row = _run_row(result, scenario, run_index)
+    if drawn is not None:
+        row["randomised"] = drawn
+    return row, result
+
+
+def _task(scenario, combination, seed, run_index, T_sim, randomise):
+    """Worker body: ``(row, solve_times)``; a raised error becomes a failure row."""
+    try:
+        row, result = replay(scenario, combination, seed, run_index, T_sim=T_sim,
+                             randomise=randomise)
+        return row, result.solve_time.tolist()
+    except Exception as exc:  # noqa: BLE001 - reported in the JSON, not hidden
+        text = "".join(traceback.format_exception_only(type(exc), exc)).strip()
+        return {"run_index": int(run_index), "error": text}, []
+
+
+def _init_worker():
+    for var in _THREAD_VARS:
+        os.environ[var] = "1"
+
+
+@contextlib.contextmanager
+def _single_threaded_env():
+    """Set the BLAS/OpenMP thread counts to 1 for spawned workers (restored afterwards)."""
+    old = {v: os.environ.get(v) for v in _THREAD_VARS}
+    os.environ.update({v: "1" for v in _THREAD_VARS})
+    try:
+        yield
+    finally:
+        for v, val in old.items():
+            if val is None:
+                os.environ.pop(v, None)
+            else:
+                os.environ[v] = val
+
+
+def _progress(total, enabled):
+    from tqdm.auto import tqdm
+
+    enabled = sys.stderr.isatty() if enabled is None else enabled
+    return tqdm(total=total, desc="montecarlo", disable=not enabled)
+
+
+def _execute(tasks, jobs, progress):
+    """Run ``tasks`` (argument tuples of :func:`_task`), in-process for ``jobs == 1``."""
+    out = [None] * len(tasks)
+    with _progress(len(tasks), progress) as bar:
+        if jobs == 1:
+            for i, args in enumerate(tasks):
+                out[i] = _task(*args)
+                bar.update()
+            return out
+        import multiprocessing as mp
+
+        with _single_threaded_env(), ProcessPoolExecutor(
+            max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_init_worker
+        ) as pool:
+            futures = {pool.submit(_task, *args): i for i, args in enumerate(tasks)}
+            for fut in as_completed(futures):
+                i = futures[fut]
+                try:
+                    out[i] = fut.result()
+                except Exception as exc:  # noqa: BLE001 - a dead worker (e.g. BrokenProcessPool)
+                    out[i] = {"run_index": tasks[i][3], "error": f"worker: {exc!r}"}, []
+                bar.update()
+    return out
+
+
+def rate_summary(violations: int, trials: int, eps=None) -> dict:
+    """``{"violations", "trials", "rate", "ci95", "eps"}`` (rate None when there are no trials)."""
+    lo, hi = metrics.clopper_pearson(int(violations), int(trials))
+    return {"violations": int(violations), "trials": int(trials),
+            "rate": violations / trials if trials else None, "ci95": [lo, hi], "eps": eps}
+
+
+def pool_family(per_run: list, eps=None, run_index=None) -> dict:
+    """Pool one constraint family over runs.
+
+    ``per_run`` holds one ``{"rows": {name: {"violations", "trials"}}, "any_row": {...}}`` per
+    run (the layout of :func:`pmpc_edu.metrics.state_violations`); ``run_index`` labels them
+    (default 0, 1, ...). Returns the pooled rate over every (step, row) trial, plus ``rows``,
+    ``any_row`` and ``per_run`` rate summaries, and ``between_runs`` (mean, std and a 95 %
+    Student-t interval of the per-run rates).
+
+    The Clopper-Pearson intervals treat every trial as an independent Bernoulli draw. Closed-loop
+    steps are autocorrelated and rows may be correlated, which makes those intervals too narrow;
+    ``between_runs`` only assumes independent runs.
+    """
+    names = list(dict.fromkeys(n for r in per_run for n in r["rows"]))
+    rows = {n: rate_summary(sum(r["rows"][n]["violations"] for r in per_run),
+                            sum(r["rows"][n]["trials"] for r in per_run), eps) for n in names}
+    any_v = sum(r["any_row"]["violations"] for r in per_run)
+    any_t = sum(r["any_row"]["trials"] for r in per_run)
+    runs = []
+    for i, r in enumerate(per_run):
+        k = sum(c["violations"] for c in r["rows"].values())
+        entry = rate_summary(k, sum(c["trials"] for c in r["rows"].values()), eps)
+        runs.append({"run_index": i if run_index is None else int(run_index[i]), **entry})
+    out = rate_summary(sum(s["violations"] for s in rows.values()),
+                       sum(s["trials"] for s in rows.values()), eps)
+    out.update(rows=rows, any_row=rate_summary(any_v, any_t, eps), per_run=runs,
+               between_runs=_between_runs([r["rate"] for r in runs if r["rate"] is not None]))
+    return out
+
+
+def _between_runs(rates) -> dict:
+    """Mean, std and 95 % Student-t interval of per-run rates (runs are independent)."""
+    from scipy import stats
+
+    v = np.asarray(rates, float)
+    if v.size < 2:
+        return {"mean": float(v.mean()) if v.size else None, "std": None, "ci95_t": None}
+    m, sd = float(v.mean()), float(v.std(ddof=1))
+    half = float(stats.t.ppf(0.975, v.size - 1)) * sd / np.sqrt(v.size)
+    return {"mean": m, "std": sd, "ci95_t": [m - half, m + half]}
+
+
+def _mean_std(values) -> dict:
+    v = np.asarray(values, float)
+    if not v.size:
+        return {"mean": None, "std": None, "per_run": []}
+    return {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if v.size > 1 else 0.0,
+            "per_run": v.tolist()}
+
+
+def _mean(values):
+    v = [x for x in values if x is not None]
+    return float(np.mean(v)) if v else None
+
+
+def _summarise(combo, runs, outcomes, has_rows, has_obstacles) -> dict:
+    """One entry of ``combinations`` from the ``runs`` outcomes of ``combo``."""
+    rows = [r for r, _ in outcomes if "error" not in r]
+    failures = [r for r, _ in outcomes if "error" in r]
+    inp = rate_summary(sum(r["input"]["violations"] for r in rows),
+                       sum(r["input"]["trials"] for r in rows))
+    inp.update(steps=sum(r["input"]["steps"] for r in rows), eps=None,
+               violations_nominal=sum(r["input"]["violations_nominal"] for r in rows))
+    idx = [r["run_index"] for r in rows]
+    violation = {"input": inp}
+    if has_rows:
+        violation["state"] = pool_family([r["state"] for r in rows], combo.eps, idx)
+    if has_obstacles:
+        violation["obstacle"] = pool_family([r["obstacle"] for r in rows], combo.eps, idx)
+    times = np.concatenate([np.asarray(t, float) for _, t in outcomes] + [np.zeros(0)])
+    return {
+        **dataclasses.asdict(combo), "runs": runs, "completed": len(rows),
+        "violation": violation,
+        "collisions": sum(r["collisions"] for r in rows),
+        "iae_x": _mean_std([r["iae_x"] for r in rows]),
+        "iae_y": _mean_std([r["iae_y"] for r in rows]),
+        "margin_mean": {"x": _mean(r["margin_x_mean"] for r in rows),
+                        "u": _mean(r["margin_u_mean"] for r in rows)},
+        "solve_time_ms": metrics.timing_summary(times),
+        "fallbacks": sum(r["fallbacks"] for r in rows),
+        "failures": failures, "per_run": rows,
+    }
+
+
+def run_montecarlo(scenario, combinations, runs: int, *, seed: int = 0, jobs: int | None = None,
+                   T_sim=None, randomise: bool = False, progress=None) -> dict:
+    """Run ``runs`` seeded closed loops per combination; return the JSON-ready summary.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    combinations : list of Combination (see :func:`make_combinations`)
+    runs : int >= 1
+    seed : int >= 0, root of the per-run seeds (:func:`run_seed`)
+    jobs : int >= 1 or None (CPU count); 1 runs in-process
+    T_sim : float or None, duration of each run [s] (default ``scenario.T_sim``)
+    randomise : bool, per-run draws of :data:`RANDOMISE_RANGES`
+    progress : bool or None, progress bar (default: when stderr is a terminal)
+    """
+    combinations = list(combinations)
+    if not combinations or not all(isinstance(c, Combination) for c in combinations):
+        raise ValueError("combinations must be a non-empty list of Combination objects")
+    if isinstance(runs, bool) or int(runs) != runs or runs < 1:
+        raise ValueError(f"runs must be an integer >= 1, got {runs!r}")
+    if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    jobs = _default_jobs() if jobs is None else jobs
+    if isinstance(jobs, bool) or int(jobs) != jobs or jobs < 1:
+        raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
+    T_sim = scenario.T_sim if T_sim is None else check_positive("T_sim", T_sim)
+    if round(T_sim / scenario.mpc.Ts) < 1:
+        raise ValueError(f"T_sim must be at least Ts = {scenario.mpc.Ts} s, got {T_sim!r}")
+    for combo in combinations:
+        combo.controller(scenario)  # refuse before any run
+    t0 = time.perf_counter()
+    tasks = [(scenario, c, int(seed), i, T_sim, randomise) for c in combinations
+             for i in range(int(runs))]
+    outcomes = _execute(tasks, min(int(jobs), len(tasks)), progress)
+    flags = bool(scenario.state_constraints), bool(scenario.obstacles)
+    out = [_summarise(c, int(runs), outcomes[j * runs:(j + 1) * runs], *flags)
+           for j, c in enumerate(combinations)]
+    meta = {"seed": int(seed), "scenario": scenario.name, "scenario_sha256": scenario.sha256,
+            "runs": int(runs), "jobs": int(jobs), "T_sim": float(T_sim),
+            "randomise": bool(randomise), "tol_input_N": metrics.TOL_INPUT,
+            "state_rows": [r.name for r in scenario.state_constraints],
+            "obstacles": [ob.name for ob in scenario.obstacles],
+            "package_versions": package_versions(),
+            "wall_time_s": time.perf_counter() - t0}
+    if randomise:
+        meta["randomise_ranges"] = RANDOMISE_RANGES
+    return {"combinations": out, "meta": meta}
+
+
+def _default_jobs() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _fmt_rate(entry) -> str:
+    if entry["rate"] is None:
+        return "-"
+    lo, hi = entry["ci95"]
+    return f"{entry['rate']:.4f} [{lo:.4f}, {hi:.4f}]"
+
+
+def table(mc: dict) -> str:
+    """Plain-text table of a Monte Carlo summary (one line per combination).
+
+    ``rate`` is the pooled state rate (the obstacle rate for scenarios without state rows);
+    ``margin`` the mean state-row margin [m]; times in ms; ``fb`` fallbacks.
+    """
+    head = (f"{'tightening':<10} {'eps':>5} {'obst':<9} {'runs':>4} {'rate [95% CI]':<26}"
+            f" {'any_row':<8} {'input':>5} {'IAE x':>7} {'IAE y':>7} {'margin':>7}"
+            f" {'t_mean':>7} {'t_p90':>7} {'fb':>4} {'fail':>4}")
+    lines = [head]
+    for c in mc["combinations"]:
+        st = c["violation"].get("state") or c["violation"].get("obstacle")
+        mx = c["margin_mean"]["x"]
+        iae_x, iae_y = c["iae_x"]["mean"], c["iae_y"]["mean"]
+        lines.append(
+            f"{c['tightening']:<10} {c['eps']:>5.3g} {c['obstacles']:<9} {c['completed']:>4} "
+            f"{_fmt_rate(st) if st else '-':<26} "
+            f"{(st['any_row']['rate'] or 0) if st else 0:<8.4f} "
+            f"{c['violation']['input']['violations']:>5} "
+            f"{iae_x or float('nan'):>7.3f} {iae_y or float('nan'):>7.3f} "
+            f"{mx if mx is not None else float('nan'):>7.4f} "
+            f"{c['solve_time_ms']['mean']:>7.2f} {c['solve_time_ms']['p90']:>7.2f} "
+            f"{c['fallbacks']:>4} {len(c['failures']):>4}")
+    return "\n".join(lines)
+
+
+def _csv(kind):
+    def parse(text):
+        try:
+            return [kind(s) for s in str(text).split(",") if s.strip()]
+        except ValueError as exc:
+            raise ValueError(f"expected a comma-separated list, got {text!r}") from exc
+    return parse
+
+
+def add_parser(subparsers) -> None:
+    """Register ``montecarlo`` (sets ``func=run_cli``)."""
+    p = subparsers.add_parser("montecarlo", help="Monte Carlo comparison of formulations")
+    p.add_argument("--scenario", required=True, metavar="NAME|PATH")
+    p.add_argument("--runs", required=True, type=int, metavar="R")
+    p.add_argument("--tightening", default="cantelli,vp,gaussian,none", type=_csv(str))
+    p.add_argument("--eps", default=None, type=_csv(float), help="default: the scenario's eps")
+    p.add_argument("--obstacles", default="penalty", type=_csv(str))
+    p.add_argument("--jobs", type=int, default=None, metavar="J", help="default: CPU count")
+    p.add_argument("--seed", type=int, default=0, metavar="S")
+    p.add_argument("--T-sim", dest="T_sim", type=float, default=None, metavar="T")
+    p.add_argument("--json", required=True, metavar="OUT")
+    p.add_argument("--plots", default=None, metavar="DIR", help="write the PNG figures here")
+    p.add_argument("--randomise", action="store_true", help="draw current and obstacles per run")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run_cli)
+
+
+def run_cli(args) -> int:
+    """Run the ``montecarlo`` command; bad input raises ``ValueError`` before any run."""
+    from . import scenarios
+
+    sc = scenarios.load(args.scenario)
+    eps = args.eps if args.eps is not None else [sc.mpc.eps]
+    combos = make_combinations(args.tightening, eps, args.obstacles, scenario=sc)
+    mc = run_montecarlo(sc, combos, args.runs, seed=args.seed, jobs=args.jobs, T_sim=args.T_sim,
+                        randomise=args.randomise, progress=False if args.no_progress else None)
+    out = Path(args.json)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(mc, indent=1))
+    print(table(mc))
+    if args.plots:
+        from .plots.montecarlo import save_montecarlo_plots
+
+        for path in save_montecarlo_plots(mc, args.plots):
+            print(path)
+    return 0
