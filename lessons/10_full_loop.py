@@ -1,0 +1,239 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.7
+#   kernelspec:
+#     display_name: Python 3 (ipykernel)
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Lesson 10 — The full loop: both controllers on the paper scenario
+#
+# Lessons 01–09 built the pieces one at a time: the model, the RK4 discretisation, the
+# covariance propagation, the chance-constraint back-offs, the terminal cost, the convex
+# subproblem, the SQP loop, the velocity obstacles and the estimators. This lesson closes the
+# loop on the paper's example (Cerci & Yalcin, Section 7; SPEC §8, §9, D3, D9, D10):
+#
+# 1. run the probabilistic and the traditional NMPC with the **same noise** (common random
+#    numbers, SPEC D9) and check by hand what a result holds,
+# 2. read the result object: its arrays, its `meta`, saving and loading it,
+# 3. reproduce **Figure 4** (the trajectories past the two obstacles),
+# 4. compute the IAE by hand, $\mathrm{IAE} = T_s\sum_k |e_k|$, and put it next to the paper's
+#    numbers.
+#
+# Set `PMPC_FAST=1` for the short version: 15 s of the 70 s, just past the moving obstacle
+# (met at 11–12 s).
+
+# %%
+import tempfile
+
+import numpy as np
+
+from pmpc_edu import metrics, plots, scenarios
+from pmpc_edu.controller import ProbabilisticNMPC
+from pmpc_edu.discretize import rk4_step
+from pmpc_edu.exercises import by_mode, check
+from pmpc_edu.reproduce import paper_numbers
+from pmpc_edu.simulate import SimResult, noise_realisation, simulate
+
+sc = scenarios.load("paper")
+p, Ts = sc.usv, sc.mpc.Ts
+T_sim = by_mode(full=sc.T_sim, fast=15.0)
+seed = 0
+print(f"scenario {sc.name!r} (sha256 {sc.sha256[:12]}...), Ts = {Ts} s, N = {sc.mpc.N}")
+print(f"simulating {T_sim:g} s of the paper's {sc.T_sim:g} s with seed {seed}")
+for ob in sc.obstacles:
+    print(f"  obstacle {ob.name:10s} at {ob.position} m, velocity {ob.velocity} m/s")
+
+# %% [markdown]
+# ## 1. One closed loop per controller (SPEC §9, D9, D10)
+#
+# `pmpc_edu.simulate.simulate` runs, at every sample $t_k = kT_s$:
+#
+# 1. measure $y_k = x_k + v_k$, $v_k \sim \mathcal N(0, R_v)$;
+# 2. estimate: the probabilistic controller runs the EKF and the disturbance observer
+#    (lesson 09) to get $\hat x_k, \hat P_k, \hat d_k$; the traditional one takes
+#    $\hat x_k = y_k$ and has no $\hat d$ (SPEC D10);
+# 3. control: one `controller.step` (the SQP of lessons 06–08) gives $F_k$;
+# 4. plant: RK4 with `plant_substeps` sub-steps over $T_s$ with $F_k + d_k$ held,
+#    $d_k \sim \mathcal N(\bar d, W_d)$ drawn once per sample.
+#
+# Both runs use the same seed, so both controllers meet exactly the same disturbance and the
+# same measurement noise: any difference between them is the controller's.
+
+# %%
+results = {}
+for mode in ("probabilistic", "traditional"):
+    ctrl = ProbabilisticNMPC(sc, mode=mode)
+    results[mode] = simulate(sc, ctrl, seed=seed, T_sim=T_sim, progress=False)
+prob, trad = results["probabilistic"], results["traditional"]
+n = len(prob.F)
+for mode, res in results.items():
+    print(
+        f"{mode:13s} {len(res.F)} steps in {res.meta['wall_time_s']:.1f} s, "
+        f"{int(res.fallback.sum())} fallbacks, mean SQP iterations {res.iterations.mean():.2f}"
+    )
+
+# %% [markdown]
+# **By hand: what a result holds.** The realised noise is the one
+# `simulate.noise_realisation(scenario, seed, n)` draws, the same for both controllers; the
+# measurement is the true state plus that noise; each recorded state is one plant step (RK4 with
+# sub-steps) from the previous one; and the traditional controller's estimate is the raw
+# measurement.
+
+# %%
+d, v, _ = noise_realisation(sc, seed, n)
+for res in (prob, trad):
+    np.testing.assert_allclose(res.d, d, atol=0.0)
+    np.testing.assert_allclose(res.y - res.x, v, atol=1e-12)
+k = n // 2
+x_next = rk4_step(prob.x[k], prob.F[k], prob.d[k], p, Ts, substeps=sc.plant_substeps)
+np.testing.assert_allclose(prob.x[k + 1], x_next, atol=1e-12)
+np.testing.assert_array_equal(trad.x_hat, trad.y[:-1])
+assert not trad.d_hat.any() and not trad.P_hat_diag.any()
+d_hat_late = prob.d_hat[-30:].mean(axis=0)  # the last 3 s
+np.testing.assert_allclose(d_hat_late, sc.noise.d_mean, atol=0.5)
+print("common noise, y = x + v, the plant step and the traditional estimate: all as described")
+print("probabilistic d_hat over the last 3 s:", d_hat_late.round(2), "N (true mean -7.5 N)")
+
+# %% [markdown]
+# ## 2. Reading the result object
+#
+# A `SimResult` is time-major: row $k$ belongs to $t_k$. States, measurements and the reference
+# have $n + 1$ rows ($x_0 \dots x_n$); everything the controller produced at a sample has $n$
+# rows. `meta` records what is needed to reproduce the run: controller, tightening, eps, obstacle
+# form, the seed's entropy, the scenario (name, hash and the whole configuration) and the package
+# versions.
+
+# %%
+fields = ("t", "x", "y", "x_hat", "P_hat_diag", "d_hat", "d", "F", "ref", "margins_u",
+          "margins_x", "solve_time", "iterations", "fallback")  # fmt: skip
+print(", ".join(f"{name} {getattr(prob, name).shape}" for name in fields))
+assert prob.x.shape == (n + 1, 6) and prob.F.shape == (n, 4) and prob.t.shape == (n + 1,)
+for key in ("controller", "tightening", "eps", "obstacles", "seed", "scenario", "T_sim"):
+    print(f"meta[{key!r}]: probabilistic {prob.meta[key]!r}, traditional {trad.meta[key]!r}")
+assert trad.meta["tightening"] == "none"  # the traditional NMPC has no back-offs (SPEC D10)
+print("package versions:", prob.meta["package_versions"])
+
+# %% [markdown]
+# `save` writes the arrays to an `.npz` file and `meta` with the solver statuses to a `.json`
+# file beside it; `SimResult.load` reads them back. Lessons never write into the working
+# directory, so the round trip goes through a temporary directory that disappears afterwards.
+
+# %%
+with tempfile.TemporaryDirectory() as tmp:
+    npz_file, json_file = prob.save(f"{tmp}/probabilistic")
+    print("wrote", npz_file.name, "and", json_file.name)
+    back = SimResult.load(f"{tmp}/probabilistic")
+for name in fields:
+    np.testing.assert_array_equal(getattr(back, name), getattr(prob, name))
+assert back.status == prob.status and back.meta["seed"] == prob.meta["seed"]
+assert back.meta["scenario_sha256"] == sc.sha256
+print("loaded back: the same arrays, statuses and metadata")
+
+# %% [markdown]
+# ## 3. Figure 4: the trajectories
+#
+# `plots.plot_trajectories` draws the paths of both controllers, the reference ramp and the
+# obstacles — the moving one at the time the probabilistic vehicle meets it (SPEC D1: north on
+# the horizontal axis). The separation $\|p - p_o\| - (r_A + r_o)$ must stay positive
+# (`metrics.min_separation`).
+
+# %%
+fig, ax = plots.new_figure(figsize=(7.0, 6.0))
+plots.plot_trajectories(ax, results, sc)
+plots.show()
+for mode, res in results.items():
+    sep, collisions = metrics.min_separation(res, sc)
+    print(f"{mode:13s} min separation", {k: round(s, 2) for k, s in sep.items()}, "m,",
+          f"{collisions} samples in collision")  # fmt: skip
+assert metrics.min_separation(prob, sc)[1] == 0
+
+# %% [markdown]
+# ## 4. The integral of the absolute error (IAE)
+#
+# The paper scores tracking by the IAE of each position coordinate. On the sample grid
+# (DESIGN.md "Metrics"), over the $n$ applied samples,
+#
+# $$\mathrm{IAE}_x = T_s \sum_{k=0}^{n-1} |x_k - x_{ref,k}| \quad [\mathrm{m\,s}],$$
+#
+# and the same for $y$. By hand from the arrays, then the library:
+
+# %%
+iae = {}
+for mode, res in results.items():
+    e = np.abs(res.x[:-1, :2] - res.ref[:-1, :2])  # (n, 2): |x error|, |y error|
+    iae[mode] = Ts * e.sum(axis=0)
+    lib = metrics.iae(res)
+    np.testing.assert_allclose(iae[mode], [lib["iae_x"], lib["iae_y"]], rtol=1e-12)
+    np.testing.assert_allclose(plots.cumulative_abs_error(res, 0)[-1], lib["iae_x"], rtol=1e-12)
+print("IAE by hand = metrics.iae = the end of the cumulative curve (Fig. 7)")
+assert np.all(iae["traditional"] > iae["probabilistic"])  # the offset costs tracking
+
+fig, axes = plots.new_figure(1, 2)
+plots.plot_cumulative_error(axes, results, sc)
+plots.show()
+
+# %% [markdown]
+# Next to the paper's numbers (`pmpc_edu.reproduce.PAPER`, via `paper_numbers()`; SPEC §8). The
+# paper's are over 70 s; in fast mode ours cover only the first 15 s, so compare the ratios
+# rather than the absolute values — and remember that the vehicle's parameters are placeholders
+# calibrated to the ratios (SPEC D3, D17; `docs/calibration.md`).
+
+# %%
+paper = paper_numbers()
+print(f"IAE [m s] over {T_sim:g} s   {'x ours':>8s} {'x paper':>8s} {'y ours':>8s} {'y paper':>8s}")
+for mode in ("probabilistic", "traditional"):
+    ref = paper[mode]
+    print(f"{mode:22s} {iae[mode][0]:8.2f} {ref['iae_x']:8.2f} {iae[mode][1]:8.2f} "
+          f"{ref['iae_y']:8.2f}")  # fmt: skip
+ratio = iae["traditional"] / iae["probabilistic"]
+print(f"{'ratio trad / prob':22s} {ratio[0]:8.2f} {paper['ratios']['x']:8.2f} {ratio[1]:8.2f} "
+      f"{paper['ratios']['y']:8.2f}")  # fmt: skip
+
+# %% [markdown]
+# The paper also reports the traditional controller's **steady-state error** at the target,
+# about (2, 1.25) m: the offset of lesson 09. `metrics.steady_state_error(result, window)` is the
+# mean $|e|$ over the samples of the last `window` seconds, $t > t_n - \text{window}$. By hand
+# for the default 10 s (in fast mode this is 5–15 s, still on the ramp, so not a steady state):
+
+# %%
+for mode, res in results.items():
+    sel = res.t > res.t[-1] - 10.0 + 1e-9
+    by_hand = np.abs(res.x[sel, :2] - res.ref[sel, :2]).mean(axis=0)
+    sse = metrics.steady_state_error(res)
+    np.testing.assert_allclose(by_hand, [sse["sse_x"], sse["sse_y"]], rtol=1e-12)
+    print(f"{mode:13s} mean |e| over the last 10 s: x {by_hand[0]:.2f} m, y {by_hand[1]:.2f} m")
+print("paper, traditional at the target:", paper["traditional"]["sse_x"], "m,",
+      paper["traditional"]["sse_y"], "m")  # fmt: skip
+
+# %% [markdown]
+# `metrics.summarise(result, scenario)` collects every metric of a run in one JSON-ready dict —
+# the controller blocks of `results.json` that `pmpc-edu reproduce` writes:
+
+# %%
+summary = metrics.summarise(trad, sc)
+print(sorted(summary))
+assert summary["iae_x"] == metrics.iae(trad)["iae_x"]
+
+# %% [markdown]
+# ## Exercise
+#
+# **Exercise 10.1.** For the **traditional** controller on the paper scenario (seed 0), compute
+# from the arrays of `results["traditional"]` the mean absolute $x$ error $|x - x_{ref}|$ [m]
+# over the samples with $5\ \mathrm{s} < t \le 10\ \mathrm{s}$ (the 50 samples $k = 51,
+# \dots, 100$). The check recomputes it with `metrics.steady_state_error` on a 10 s run with the
+# same seed — the first 10 s of your run are exactly those samples, whatever `T_sim` you used.
+
+# %%
+answer_1 = None  # your answer: a number in m
+
+# %%
+check("10.1", answer_1, p=p)

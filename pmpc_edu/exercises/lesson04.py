@@ -1,0 +1,65 @@
+"""Exercise graders of lesson 04 (chance constraints): ``04.1``, ``04.2``."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import _compare, _exercise, _flags, _number
+
+
+@_exercise("04.1", "Cantelli back-off factor kappa for eps = 0.05.", ())
+def _grade_04_1(answer):
+    from ..tightening import Cantelli, Gaussian, VysochanskijPetunin
+
+    eps = 0.05
+    _compare(
+        "04.1",
+        _number("04.1", answer),
+        Cantelli().kappa(eps),
+        rtol=1e-6,
+        hint="set the Cantelli bound sigma^2 / (sigma^2 + a^2) equal to eps and solve for "
+        "a = kappa sigma.",
+        mistakes=[
+            (Gaussian().kappa(eps), "that is the Gaussian quantile, valid only for Gaussians."),
+            (VysochanskijPetunin().kappa(eps), "that is Vysochanskij-Petunin (unimodal only)."),
+            ((1 - eps) / eps, "that is kappa squared: take the square root."),
+            (np.sqrt(1 / eps), "that is the two-sided Chebyshev factor; Cantelli is one-sided."),
+            (np.sqrt(eps / (1 - eps)), "the ratio is upside down: kappa grows as eps shrinks."),
+        ],
+    )
+
+
+def _exponential_tail(kappa: float) -> float:
+    """Pr{Z >= kappa} for the standardised shifted exponential Z = E - 1, E ~ Exp(1)."""
+    from scipy.stats import expon
+
+    return float(expon.sf(1.0 + kappa))
+
+
+@_exercise(
+    "04.2",
+    "Which tightenings (none, cantelli, gaussian, vp) hold for a shifted exponential, eps = 0.05?",
+    (),
+)
+def _grade_04_2(answer):
+    from ..tightening import TIGHTENINGS
+
+    eps = 0.05
+    names = tuple(TIGHTENINGS)
+    kappa = {n: TIGHTENINGS[n]().kappa(eps) for n in names}
+    rate = {n: _exponential_tail(kappa[n]) for n in names}
+    expected = np.array([rate[n] <= eps for n in names])
+    got = _flags("04.2", answer, names)
+    why = {
+        "none": "kappa = 0 constrains the mean only; here Pr{Z >= 0} = exp(-1).",
+        "cantelli": "Cantelli assumes nothing but a finite variance.",
+        "gaussian": f"the Gaussian quantile assumes a Gaussian; compare exp(-(1 + "
+        f"{kappa['gaussian']:.3f})) with eps.",
+        "vp": "Vysochanskij-Petunin assumes a unimodal distribution: is the exponential one?",
+    }
+    for n, g, e in zip(names, got, expected, strict=True):
+        if g != e:
+            raise AssertionError(
+                f"04.2: look again at {n!r}. Hint: {why[n]} For Z = E - 1 the violation rate is "
+                "Pr{Z >= kappa} = exp(-(1 + kappa))."
+            )
