@@ -233,7 +233,7 @@ plots.show()
 #
 # ```python
 # ex = montecarlo.make_combinations(["none", "gaussian", "cantelli"], [0.1], scenario=sc)
-# mc_ex = montecarlo.run_montecarlo(sc, ex, 2, seed=1, jobs=1, T_sim=3.0)
+# mc_ex = montecarlo.run_montecarlo(sc, ex, 2, seed=2, jobs=1, T_sim=3.0)
 # ```
 #
 # From `mc_ex`, which formulations have a state row whose **measured** violation rate exceeds

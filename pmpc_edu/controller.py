@@ -50,6 +50,13 @@ from .validation import as_array, check_eps, check_psd
 
 __all__ = ["ProbabilisticNMPC", "StepResult", "MODES"]
 
+
+def _count(name: str, value, minimum: int = 1) -> int:
+    """An integer >= minimum (no silent truncation of 2.7 to 2)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
 MODES = ("probabilistic", "traditional")
 _OK = {"optimal"}
 _INACCURATE = {"optimal_inaccurate"}
@@ -77,7 +84,10 @@ class StepResult:
     margins_x : (N, n_s) array
         Tightening of the state rows at stages 1..N.
     status : str
-        ``"converged"``, ``"max_iter"``, ``"sqp_partial"`` or ``"fallback_*"``.
+        ``"converged"`` (last step accepted and below ``tol``), ``"max_iter"``, ``"stalled"``
+        (the trust region collapsed after rejected steps), ``"sqp_partial"`` (a later
+        iteration failed; the last accepted iterate is used) or ``"fallback_shifted"`` /
+        ``"fallback_lqr"``.
     solver_status : str
         Clarabel's status of the last solve (cvxpy's name), or the exception text.
     iterations : int
@@ -87,8 +97,11 @@ class StepResult:
     wall_time : float
         Wall time of the whole step [s].
     fallback : bool
+        True when the thrust comes from a fallback (``fallback_*``); ``sqp_partial`` uses the
+        last accepted SQP iterate and is not a fallback (its status says what happened).
     cost : float
-        Optimal value of the last subproblem (up to the constant reference terms).
+        Optimal value of the subproblem whose solution was accepted last (up to the constant
+        reference terms).
     cov_cost : float
         J_v = sum tr(Q Sigma) + tr(R K Sigma K') + tr(P_f Sigma_N), a constant of the subproblem.
     obstacle_active : (n_o,) bool array
@@ -176,14 +189,19 @@ class ProbabilisticNMPC:
             tightening = Cantelli() if self.probabilistic else NoTightening()
         if not isinstance(tightening, Tightening):
             raise ValueError(f"tightening must be a Tightening instance, got {tightening!r}")
-        self.tightening = tightening if self.probabilistic else NoTightening()
+        if not self.probabilistic and tightening.kappa(0.5) != 0.0:
+            raise ValueError("the traditional controller has no tightening (SPEC D10); "
+                             f"got tightening={tightening.name!r}")
+        self.tightening = tightening
         self.eps = check_eps("eps", scenario.mpc.eps if eps is None else eps)
-        self.max_iter = scenario.mpc.max_iter if max_iter is None else int(max_iter)
-        if self.max_iter < 1:
-            raise ValueError(f"max_iter must be >= 1, got {max_iter!r}")
+        self.max_iter = _count("max_iter", scenario.mpc.max_iter if max_iter is None else max_iter)
+        for name, flag in (("fast", fast), ("terminal_set", terminal_set)):
+            if not isinstance(flag, (bool, np.bool_)):
+                raise ValueError(f"{name} must be True or False, got {flag!r}")
         self.obstacle_form = obstacles
         self.obstacles = tuple(scenario.obstacles)
-        n_obs = len(self.obstacles) if max_obstacles is None else int(max_obstacles)
+        n_obs = len(self.obstacles) if max_obstacles is None else _count(
+            "max_obstacles", max_obstacles, minimum=0)
         if n_obs < len(self.obstacles):
             raise ValueError(
                 f"max_obstacles must be >= the scenario's {len(self.obstacles)} obstacles"
@@ -212,6 +230,12 @@ class ProbabilisticNMPC:
         self.terminal_set = terminal_set
         if terminal_set:
             self.Sigma_bar = self._stationary_covariance()
+            alpha = self.terminal_level(-np.asarray(scenario.noise.d_mean, float))
+            if not (np.isfinite(alpha) and alpha > 0):
+                raise ValueError(
+                    f"terminal_set: the terminal-set level is {alpha!r} (must be finite and "
+                    "> 0); with terminal_eps = 0 P_f is singular — use terminal_eps > 0"
+                )
         self._clock = {}
         self.fast = None
         if fast:
@@ -248,6 +272,7 @@ class ProbabilisticNMPC:
         """Forget the warm start (previous plan) and the previous thrust."""
         self.F_prev = np.asarray(self.scenario.F0, float).copy()
         self.U_prev: np.ndarray | None = None
+        self._n_fallback = 0
 
     # ------------------------------------------------------------------ pieces
     def _reference(self, t: float, psi_now: float, d_hat: np.ndarray):
@@ -443,8 +468,11 @@ class ProbabilisticNMPC:
         self._clock = dict.fromkeys(("linearise", "covariance", "parameters", "solve_wall"), 0.0)
         x_hat = as_array("x_hat", x_hat, (NX,))
         if self.probabilistic:
-            P_hat = check_psd("P_hat", np.zeros((NX, NX)) if P_hat is None else P_hat, NX)
-            d_hat = np.zeros(NF) if d_hat is None else as_array("d_hat", d_hat, (NF,))
+            if P_hat is None or d_hat is None:
+                raise ValueError("the probabilistic controller needs P_hat (6, 6) and d_hat (4,)"
+                                 " (pass zeros explicitly for a known state / no disturbance)")
+            P_hat = check_psd("P_hat", P_hat, NX)
+            d_hat = as_array("d_hat", d_hat, (NF,))
         else:
             P_hat, d_hat = np.zeros((NX, NX)), np.zeros(NF)
         N, sub, cfg = self.N, self.sub, self.scenario.mpc
@@ -468,8 +496,13 @@ class ProbabilisticNMPC:
         trust = cfg.trust_region
         solve_time, status, solver_status, steps = 0.0, "max_iter", "", []
         it = 0
-        for it in range(1, self.max_iter + 1):
-            X_bar, unc = self._linearise(x_hat, U_bar, d_hat, P_hat, t, ctx)
+        relinearised = False
+        for it in range(1, self.max_iter + 1):  # noqa: B007 (it is reported after the loop)
+            if not relinearised:
+                X_bar, unc = self._linearise(x_hat, U_bar, d_hat, P_hat, t, ctx)
+                if best is not None:  # margins moved with the nominal: compare like with like
+                    merit_best = self._merit(best[0], best[2], ctx)
+            relinearised = False
             sub.set("trust", trust)
             ok, solver_status, ts = self._solve()
             solve_time += ts
@@ -481,22 +514,26 @@ class ProbabilisticNMPC:
             steps.append(step)
             X_new = self._rollout(x_hat, U_new, d_hat)
             merit = self._merit(U_new, X_new, ctx)
-            if best is None or merit <= merit_best + 1e-12 * abs(merit_best):
+            accepted = best is None or merit <= merit_best + 1e-12 * abs(merit_best)
+            if accepted:
                 best = (U_new, np.array(sub.dU.value), X_new, unc, float(sub.problem.value))
                 merit_best = merit
                 U_bar = U_new
                 if step >= 0.99 * trust:
                     trust = min(2.0 * trust, 8.0 * cfg.trust_region)
-            else:  # rejected: shrink the trust region and re-solve about the same nominal
+            else:  # rejected: shrink the trust region, re-solve about the same nominal
                 trust = 0.5 * min(trust, step)
-                if it < self.max_iter:
-                    self._linearise(x_hat, U_bar, d_hat, P_hat, t, ctx)
-            if step < cfg.tol or trust < cfg.tol:
+                relinearised = True  # the parameters still describe that nominal
+            if accepted and step < cfg.tol:
                 status = "converged"
                 break
+            if trust < cfg.tol:
+                status = "stalled"  # the trust region collapsed after rejections
+                break
         if best is None:
-            return self._fallback(x_hat, P_hat, d_hat, xi_ref, solver_status, it,
+            return self._fallback(x_hat, P_hat, d_hat, ref, xi_ref, solver_status, it,
                                   solve_time, t0, ctx["active"])
+        self._n_fallback = 0
         U, dU, X, unc, cost = best
         Sigma_x, Sigma_u, margins_u, margins_x, J_v = unc
         self.F_prev = U[0].copy()
@@ -505,21 +542,25 @@ class ProbabilisticNMPC:
             F=U[0].copy(), X=X, U=U, dU=dU, Sigma_x=Sigma_x, Sigma_u=Sigma_u,
             margins_u=margins_u, margins_x=margins_x, status=status,
             solver_status=solver_status, iterations=it, solve_time=solve_time,
-            wall_time=time.perf_counter() - t0, fallback=status == "sqp_partial", cost=cost,
+            wall_time=time.perf_counter() - t0, fallback=False, cost=cost,
             cov_cost=float(J_v), obstacle_active=ctx["active"], step_norms=steps,
             timings=dict(self._clock),
         )
 
-    def _fallback(self, x_hat, P_hat, d_hat, xi_ref, solver_status, it, solve_time, t0, active):
-        """Documented fallback: the shifted previous plan, else the LQ law, clipped to the
-        stage-0 tightened box (unclipped for the traditional controller, SPEC D10)."""
+    def _fallback(self, x_hat, P_hat, d_hat, ref, xi_ref, solver_status, it, solve_time, t0,
+                  active):
+        """Documented fallback (DESIGN.md): the shifted previous plan while it lasts, then —
+        after N consecutive fallbacks, or with no plan — the LQ law about the current reference,
+        dF = K_lqg (xi - xi_ref,0); clipped to the stage-0 tightened box (unclipped for the
+        traditional controller, SPEC D10). The next step's nominal starts from this plan."""
         N = self.N
-        if self.U_prev is not None:
+        self._n_fallback += 1
+        if self.U_prev is not None and self._n_fallback < N:
             U = np.vstack([self.U_prev[1:], self.U_prev[-1:]])
             kind = "fallback_shifted"
-        else:  # dF = K_lqg (xi - xi_ref)
+        else:
             xi = np.concatenate([x_hat, self.F_prev])
-            err = xi - xi_ref
+            err = xi - np.concatenate([ref[0], xi_ref[NX:]])
             err[2] = wrap_angle(err[2])
             U = np.tile(self.F_prev + self.K_lqg @ err, (N, 1))
             kind = "fallback_lqr"
@@ -529,6 +570,7 @@ class ProbabilisticNMPC:
         if self.probabilistic:
             bound = np.maximum(self.scenario.mpc.F_max - margins_u, 0.0)
             U = np.clip(U, -bound, bound)
+            X_bar = self._rollout(x_hat, U, d_hat)  # the prediction of the plan actually kept
         dU = np.diff(np.vstack([self.F_prev, U]), axis=0)
         self.F_prev = U[0].copy()
         self.U_prev = U

@@ -172,7 +172,7 @@ class ClarabelFastPath:
         self.verify = int(verify)
         if self.verify < 0:
             raise ValueError(f"verify must be an int >= 0, got {verify!r}")
-        self.n_rebuilds, self.n_solves = 0, 0
+        self.n_rebuilds, self.n_solves, self.n_retries = 0, 0, 0
         self.status, self.value, self.result = None, None, None
         self.timings: dict = {}
         self._solver = None
@@ -318,6 +318,13 @@ class ClarabelFastPath:
                 self._new_solver(*self._csc(P_vals, q, A_vals, b))
         t2, c2 = time.perf_counter(), time.process_time()
         res = self._solver.solve()
+        if self._status(res) not in (cps.OPTIMAL, cps.INFEASIBLE, cps.UNBOUNDED):
+            # An updated solver keeps the equilibration computed for its first data; on a hard
+            # instance that can end "inaccurate" where a fresh solve (what problem.solve does)
+            # succeeds. Retry once from scratch, counted in n_retries.
+            self.n_retries += 1
+            self._new_solver(*self._csc(P_vals, q, A_vals, b))
+            res = self._solver.solve()
         t3, c3 = time.perf_counter(), time.process_time()
         self.n_solves += 1
         self.result = res
@@ -378,5 +385,5 @@ class ClarabelFastPath:
         :meth:`solve_as_controller` checks ``U.value`` as the controller does)."""
         sub = ctrl.sub
         variables = [sub.U, sub.dU, sub.X]
-        variables += [v for v in (sub.slack, sub.state_slack) if v is not None]
+        variables += [v for v in (sub.slack, sub.state_slack, sub.terminal_slack) if v is not None]
         return cls(sub.problem, variables, ctrl.solver_options, verify=verify)

@@ -147,7 +147,11 @@ def simulate_job(
     eps = None if eps is None else check_eps("eps", eps)
     T_sim = None if T_sim is None else check_positive("T_sim", T_sim)
     ctrl = ProbabilisticNMPC(
-        sc, _tightening(tightening), mode=controller_kind, obstacles=obstacles, eps=eps
+        sc,
+        None if controller_kind == "traditional" else _tightening(tightening),
+        mode=controller_kind,
+        obstacles=obstacles,
+        eps=eps,
     )
     t0 = time.perf_counter()
     result = simulate(sc, ctrl, seed=seed, T_sim=T_sim, progress=progress)

@@ -174,6 +174,14 @@ def simulate(scenario, controller: ProbabilisticNMPC, seed=0, *, T_sim: float | 
     if not np.isfinite(T_sim) or T_sim <= 0:
         raise ValueError(f"T_sim must be a finite number > 0, got {T_sim!r}")
     n = int(round(T_sim / Ts))
+    if n < 1 or abs(n * Ts - T_sim) > 1e-9 * max(1.0, T_sim):
+        raise ValueError(f"T_sim must be a positive multiple of Ts = {Ts} s, got {T_sim!r}")
+    if controller.scenario is not scenario and controller.scenario != scenario:
+        raise ValueError(
+            "controller was built for a different scenario than the one simulated "
+            f"({controller.scenario.name!r} vs {scenario.name!r}, or a modified copy): build "
+            "it from the same Scenario object"
+        )
     d, v, entropy = noise_realisation(scenario, seed, n)
     p, nz = scenario.usv, scenario.noise
     prob = controller.probabilistic

@@ -56,6 +56,7 @@ class Subproblem:
     dU: cp.Variable
     slack: cp.Variable | None
     state_slack: cp.Variable | None
+    terminal_slack: cp.Variable | None
     par: dict
     N: int
     n_state_rows: int
@@ -101,8 +102,9 @@ class Subproblem:
             Exact-penalty weight on the slacks of the half-planes and of the state rows.
         terminal_set : bool
             Add the ellipsoidal terminal set (paper Eq. (15), SPEC §7.3) as a second-order cone
-            :math:`\|L_f^T(\xi_N - \xi^{ref}_N)\|_2 \le \sqrt{\alpha}`, :math:`P_f = L_fL_f^T`,
-            with parameters ``xi_ref`` (10,) and ``sqrt_alpha``.
+            :math:`\|L_f^T(\xi_N - \xi^{ref}_N)\|_2 \le \sqrt{\alpha} + s_T`,
+            :math:`P_f = L_fL_f^T`, with parameters ``xi_ref`` (10,) and ``sqrt_alpha`` and an
+            exact-penalty slack :math:`s_T \ge 0` (zero whenever the set is reachable).
         """
         if obstacle_form not in OBSTACLE_FORMS:
             raise ValueError(
@@ -145,13 +147,19 @@ class Subproblem:
         if N > 1:  # sum_k ||x_k - x_ref_k||_Q^2 up to a constant: x'Qx - 2 (Q x_ref)'x
             cost += cp.quad_form(cp.vec(X[1:N], order="C"), sp.diags(np.tile(Qd, N - 1)))
             cost -= 2 * cp.sum(cp.multiply(par["q_ref"], X[1:N]))
+        terminal_slack = None
         xi_N = cp.hstack([X[N], U[N - 1]])  # terminal (SPEC D5): xi_N = (x_N, F_{N-1})
         cost += cp.quad_form(xi_N, 0.5 * (P_f + P_f.T)) - 2 * par["p_ref"] @ xi_N
         if terminal_set:  # (xi_N - xi_ref)' P_f (xi_N - xi_ref) <= alpha as an SOC
             L_f = np.linalg.cholesky(0.5 * (P_f + P_f.T))
             par["xi_ref"] = cp.Parameter(NX + NF, name="xi_ref")
             par["sqrt_alpha"] = cp.Parameter(nonneg=True, name="sqrt_alpha")
-            cons.append(cp.norm(L_f.T @ (xi_N - par["xi_ref"]), 2) <= par["sqrt_alpha"])
+            # soft, with the same exact penalty as the state rows: the set holds whenever it
+            # can, and a ramp the vehicle cannot yet follow does not make the QP infeasible
+            terminal_slack = cp.Variable(nonneg=True, name="terminal_slack")
+            cons.append(cp.norm(L_f.T @ (xi_N - par["xi_ref"]), 2)
+                        <= par["sqrt_alpha"] + terminal_slack)
+            cost += slack_weight * terminal_slack
 
         slack = None
         if n_obs:
@@ -173,8 +181,8 @@ class Subproblem:
         problem = cp.Problem(cp.Minimize(cost), cons)
         if not problem.is_dcp(dpp=True):  # pragma: no cover - a build error, not user input
             raise RuntimeError("the MPC subproblem is not DPP")
-        return cls(problem, X, U, dU, slack, state_slack, par, N, n_s, n_obs, obstacle_form,
-                   input_bounds, slack_weight)
+        return cls(problem, X, U, dU, slack, state_slack, terminal_slack, par, N, n_s, n_obs,
+                   obstacle_form, input_bounds, slack_weight)
 
     def set_dynamics(self, A: np.ndarray, B: np.ndarray, c: np.ndarray) -> None:
         """Write A (N, 6, 6), B (N, 6, 4), c (N, 6) into their parameters.

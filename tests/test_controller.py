@@ -230,3 +230,50 @@ def test_terminal_set_is_an_soc_and_holds(scenario, fast):
     assert not r.fallback
     e = np.concatenate([tight.sub.X.value[-1], tight.sub.U.value[-1]]) - xi_ref
     assert e @ tight.P_f @ e <= level * (1 + 1e-6)
+
+
+def test_terminal_set_closed_loop_has_no_fallbacks(scenario):
+    """With the (soft) terminal set a closed loop on the ramp runs without fallbacks and tracks
+    the reference (the review's frozen-thrust failure)."""
+    from pmpc_edu.simulate import simulate
+
+    ctrl = ProbabilisticNMPC(scenario, terminal_set=True)
+    res = simulate(scenario, ctrl, seed=0, T_sim=4.0, progress=False)
+    assert not np.any(res.fallback), set(res.status)
+    assert np.linalg.norm(res.x[-1, :2] - res.ref[-1, :2]) < 1.5
+
+
+def test_fallback_chain_ends_in_the_lq_law(scenario, monkeypatch):
+    """Shifted plan while it lasts, then the LQ law: never the last thrust frozen forever."""
+    ctrl = ProbabilisticNMPC(scenario)
+    x = _x(scenario)
+    ctrl.step(x, P_HAT, D_HAT, 0.0)
+    monkeypatch.setattr(ctrl, "_solve", lambda: (False, "infeasible", 0.0))
+    kinds = [ctrl.step(x, P_HAT, D_HAT, 0.1 * (k + 1)).status for k in range(scenario.mpc.N + 2)]
+    assert kinds[0] == "fallback_shifted"
+    assert kinds[-1] == "fallback_lqr" and kinds.count("fallback_shifted") == scenario.mpc.N - 1
+
+
+def test_converged_means_accepted_and_small(scenario):
+    sc = scenario.replace(mpc=dataclasses.replace(scenario.mpc, max_iter=50, tol=1e-7))
+    ctrl = ProbabilisticNMPC(sc)
+    r = ctrl.step(np.array([1.0, -0.5, 0.5, 0.5, 0.1, 0.0]), P_HAT, D_HAT, 3.0)
+    assert r.status in ("converged", "stalled")
+    if r.status == "converged":
+        assert r.step_norms[-1] < 1e-7
+
+
+def test_more_bad_arguments(scenario):
+    with pytest.raises(ValueError, match="max_iter"):
+        ProbabilisticNMPC(scenario, max_iter=2.7)
+    with pytest.raises(ValueError, match="max_obstacles"):
+        ProbabilisticNMPC(scenario, max_obstacles=-1)
+    with pytest.raises(ValueError, match="fast"):
+        ProbabilisticNMPC(scenario, fast="yes")
+    with pytest.raises(ValueError, match="traditional"):
+        ProbabilisticNMPC(scenario, tightening=Cantelli(), mode="traditional")
+    ctrl = ProbabilisticNMPC(scenario)
+    with pytest.raises(ValueError, match="P_hat"):
+        ctrl.step(_x(scenario), None, D_HAT, 0.0)
+    with pytest.raises(ValueError, match="d_hat"):
+        ctrl.step(_x(scenario), P_HAT, None, 0.0)

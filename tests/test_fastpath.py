@@ -164,10 +164,30 @@ def test_solver_error_is_reported_as_the_controller_does():
     U_before = np.array(ctrl.sub.U.value)
     bad = SimpleNamespace(status="NumericalError", x=None, z=None, obj_val=np.nan,
                           solve_time=0.0, iterations=0)
-    fast._solver = SimpleNamespace(update=lambda **data: None, solve=lambda: bad)
+    broken = SimpleNamespace(update=lambda **data: None, solve=lambda: bad)
+    fast._solver = broken
+
+    def new_broken_solver(*args):  # the retry from scratch fails the same way
+        fast._solver = broken
+
+    fast._new_solver = new_broken_solver
     ok, st, t = fast.solve_as_controller()
     assert not ok and st.startswith("SolverError: Solver 'CLARABEL' failed") and t == 0.0
+    assert fast.n_retries == 1
     np.testing.assert_array_equal(ctrl.sub.U.value, U_before)  # left as it was, as cvxpy does
+
+
+def test_inaccurate_update_is_retried_from_scratch():
+    """A persistent solver that ends 'inaccurate' is rebuilt once and re-solved (counted)."""
+    _, ctrl = _primed()
+    fast = ClarabelFastPath.for_controller(ctrl)
+    fast.solve()
+    U_ref = np.array(ctrl.sub.U.value)
+    bad = SimpleNamespace(status="AlmostSolved", x=None, z=None, obj_val=np.nan,
+                          solve_time=0.0, iterations=0)
+    fast._solver = SimpleNamespace(update=lambda **data: None, solve=lambda: bad)
+    assert fast.solve()[0] == "optimal" and fast.n_retries == 1
+    assert _close(ctrl.sub.U.value, U_ref)
 
 
 def test_recompilation_rebuilds_once():

@@ -278,18 +278,22 @@ def test_cli_reproduce_bad_formats_return_2(tmp_path, capsys):
 
 
 # ----------------------------------------------------------------------------- golden
-def _golden_runs():
+def _golden_runs(fast=True):
     sc = scenarios.load(SHORT)
     return {
-        m: simulate(sc, ProbabilisticNMPC(sc, mode=m), seed=0, T_sim=3.0, progress=False)
+        m: simulate(sc, ProbabilisticNMPC(sc, mode=m, fast=fast), seed=0, T_sim=3.0,
+                    progress=False)
         for m in ("probabilistic", "traditional")
     }
 
 
-def test_golden_closed_loop():
-    runs = _golden_runs()
+@pytest.mark.parametrize("fast", [True, False])
+def test_golden_closed_loop(fast):
+    """Both solve paths (the persistent-Clarabel fast path and cvxpy's problem.solve) hold to
+    the same golden file (SPEC D15)."""
+    runs = _golden_runs(fast)
     arrays = {f"{m}.{f}": getattr(r, f) for m, r in runs.items() for f in GOLDEN_FIELDS}
-    if os.environ.get("PMPC_REGENERATE_GOLDEN") == "1":
+    if os.environ.get("PMPC_REGENERATE_GOLDEN") == "1" and fast:
         GOLDEN.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(GOLDEN, **arrays)
         pytest.skip(f"regenerated {GOLDEN.name}")

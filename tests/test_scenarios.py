@@ -62,8 +62,11 @@ def test_paper_values_follow_spec():
     m = sc.mpc
     assert (m.N, m.Ts, m.F_max, m.eps) == (15, 0.1, 30.0, 0.1)
     np.testing.assert_array_equal(m.Q, [10, 10, 5, 10, 30, 0.1])
-    np.testing.assert_array_equal(m.R, [15, 15, 15, 15])  # recalibrated from D17's 6 I
-    assert (m.max_iter, m.tol, m.trust_region, m.terminal_eps) == (1, 1e-3, 10.0, 0.05)
+    # calibrated values may change (docs/calibration.md): assert only that they are documented
+    # placeholders, never that they have a particular value (SPEC D15)
+    for key in ("mpc.R", "mpc.max_iter", "mpc.tol", "mpc.trust_region", "mpc.terminal_eps"):
+        source, note = sc.provenance[key]
+        assert source == "placeholder" and note
     # SPEC §8 / D9 noise, D8 measurement noise
     np.testing.assert_array_equal(sc.noise.d_mean, [-7.5] * 4)
     np.testing.assert_array_equal(sc.noise.W_d, 0.1 * np.eye(4))
@@ -81,14 +84,17 @@ def test_paper_values_follow_spec():
 
 def test_paper_obstacles_follow_d12():
     pytest.importorskip("pmpc_edu.obstacles")
-    mov, stat = load("paper").obstacles
+    sc = load("paper")
+    mov, stat = sc.obstacles
     assert mov.name == "moving" and stat.name == "stationary"
     np.testing.assert_array_equal(mov.position, [18, 6])
     np.testing.assert_array_equal(mov.velocity, [-0.5, 0.5])
-    assert (mov.radius, mov.rho) == (1.0, 1.0)
+    assert mov.radius == 1.0
+    assert sc.provenance["obstacles.moving.rho"][0] == "placeholder"
     np.testing.assert_array_equal(stat.position, [27.5, 26.5])
     np.testing.assert_array_equal(stat.velocity, [0, 0])
-    assert (stat.radius, stat.rho) == (2.0, 1.0)
+    assert stat.radius == 2.0
+    assert sc.provenance["obstacles.stationary.rho"][0] == "placeholder"
     assert mov.gain < stat.gain  # the only FOUND-text fact about the gains
     # the moving obstacle crosses the path x = y at t = 12 s, at (12, 12)
     np.testing.assert_allclose(mov.position + 12.0 * mov.velocity, [12.0, 12.0])
@@ -131,7 +137,8 @@ def test_channel_shares_paper_values_and_has_no_obstacles():
     assert ch.obstacles == ()
     assert _paper_like(ch) == _paper_like(pa)
     np.testing.assert_array_equal(ch.noise.d_mean, pa.noise.d_mean)
-    np.testing.assert_array_equal(ch.mpc.Q, pa.mpc.Q)
+    # the controller weights are the channel's own placeholders (faster lateral response)
+    assert ch.provenance["mpc.Q"][0] == "placeholder" and ch.provenance["mpc.R"][0] == "placeholder"
     for key, (src, _) in pa.provenance.items():
         if src == "paper":
             assert ch.provenance[key][0] == "paper" and ch.values[key] == pa.values[key]

@@ -149,3 +149,33 @@ def test_traditional_offset_has_the_sign_of_spec_d1(settled):
     d_hat = runs["probabilistic"].d_hat[-20:]
     T_d_hat = d_hat.mean(axis=0) @ T.T
     np.testing.assert_allclose(T_d_hat, T @ short.noise.d_mean, atol=0.5)
+
+
+def test_simulate_rejects_mismatched_inputs():
+    sc = scenarios.load(SHORT)
+    ctrl = ProbabilisticNMPC(sc)
+    with pytest.raises(ValueError, match="T_sim"):
+        simulate(sc, ctrl, seed=0, T_sim=0.04, progress=False)
+    with pytest.raises(ValueError, match="T_sim"):
+        simulate(sc, ctrl, seed=0, T_sim=1.05, progress=False)
+    with pytest.raises(ValueError, match="different scenario"):
+        simulate(sc.replace(obstacles=()), ctrl, seed=0, T_sim=1.0, progress=False)
+
+
+def test_estimators_run_in_the_documented_order():
+    """Replaying the EKF and the observer offline from the recorded measurements and thrusts
+    (EKF predicts with F_{k-1} + d_hat_{k-1}; observer advances with F_{k-1}) reproduces the
+    estimates the controller used (SPEC §9)."""
+    from pmpc_edu.estimation import EKF, DisturbanceObserver
+
+    sc = scenarios.load(SHORT)
+    res = simulate(sc, ProbabilisticNMPC(sc), seed=4, T_sim=2.0, progress=False)
+    ekf = EKF(sc.usv, sc.mpc.Ts, sc.noise.W_d, sc.noise.R_v, q_floor=sc.estimator.q_floor)
+    dob = DisturbanceObserver(sc.usv, sc.mpc.Ts, sc.estimator.tau_dob)
+    d_hat = np.zeros(4)
+    for k in range(len(res.F)):
+        F_prev = res.F[k - 1] if k else None
+        x_hat, _ = ekf.step(res.y[k], F_prev, d_hat if k else None)
+        d_hat = dob.update(res.y[k], F_prev)
+        np.testing.assert_allclose(x_hat, res.x_hat[k], atol=1e-12)
+        np.testing.assert_allclose(d_hat, res.d_hat[k], atol=1e-12)

@@ -14,7 +14,7 @@ def exercise_1(p):
     """Flags (none, gaussian, cantelli): does some state row's measured rate exceed eps?"""
     sc = scenarios.load("channel").replace(usv=p)
     combos = montecarlo.make_combinations(["none", "gaussian", "cantelli"], [0.1], scenario=sc)
-    mc = montecarlo.run_montecarlo(sc, combos, runs=2, seed=1, jobs=1, T_sim=3.0, progress=False)
+    mc = montecarlo.run_montecarlo(sc, combos, runs=2, seed=2, jobs=1, T_sim=3.0, progress=False)
     flags = []
     for c in mc["combinations"]:
         rows = c["violation"]["state"]["rows"]

@@ -18,7 +18,7 @@ CAMPAIGN_11_1 = {
     "tightenings": ("none", "gaussian", "cantelli"),
     "eps": 0.1,
     "runs": 2,
-    "seed": 1,
+    "seed": 2,
     "T_sim": 3.0,
 }
 
