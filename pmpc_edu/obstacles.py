@@ -38,7 +38,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .validation import as_array, check_finite, check_nonnegative, check_positive, check_psd
+from .validation import (
+    as_array,
+    check_finite,
+    check_nonnegative,
+    check_positive,
+    check_psd,
+    frozen_array,
+)
 
 __all__ = [
     "Obstacle",
@@ -63,12 +70,6 @@ __all__ = [
 DV_TOL = 1e-9
 #: Nominal points closer than this to the centre use the path's left normal (SPEC D11) [m].
 DIST_TOL = 1e-6
-
-
-def _frozen(arr: np.ndarray) -> np.ndarray:
-    arr = np.array(arr, dtype=float)
-    arr.setflags(write=False)
-    return arr
 
 
 @dataclass(frozen=True)
@@ -101,8 +102,12 @@ class Obstacle:
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name.strip():
             raise ValueError(f"name must be a non-empty string, got {self.name!r}")
-        object.__setattr__(self, "position", _frozen(as_array("position", self.position, (2,))))
-        object.__setattr__(self, "velocity", _frozen(as_array("velocity", self.velocity, (2,))))
+        object.__setattr__(
+            self, "position", frozen_array(as_array("position", self.position, (2,)))
+        )
+        object.__setattr__(
+            self, "velocity", frozen_array(as_array("velocity", self.velocity, (2,)))
+        )
         object.__setattr__(self, "radius", check_positive("radius", self.radius))
         object.__setattr__(self, "gain", check_nonnegative("gain", self.gain))
         object.__setattr__(self, "rho", check_nonnegative("rho", self.rho))

@@ -19,18 +19,13 @@ from .validation import (
     check_nonnegative,
     check_positive,
     check_psd,
+    frozen_array,
 )
 
 __all__ = ["USVParams", "NoiseParams", "EstimatorParams", "MPCConfig", "NX", "NF"]
 
 #: Number of states x = (x, y, psi, u, v, r) and of thrusters F = (F1, F2, F3, F4) (SPEC D16).
 NX, NF = 6, 4
-
-
-def _frozen(arr: np.ndarray) -> np.ndarray:
-    arr = np.array(arr, dtype=float)
-    arr.setflags(write=False)
-    return arr
 
 
 @dataclass(frozen=True)
@@ -105,9 +100,9 @@ class NoiseParams:
     R_v: np.ndarray
 
     def __post_init__(self):
-        object.__setattr__(self, "d_mean", _frozen(as_array("d_mean", self.d_mean, (NF,))))
-        object.__setattr__(self, "W_d", _frozen(check_psd("W_d", self.W_d, NF)))
-        object.__setattr__(self, "R_v", _frozen(check_psd("R_v", self.R_v, NX)))
+        object.__setattr__(self, "d_mean", frozen_array(as_array("d_mean", self.d_mean, (NF,))))
+        object.__setattr__(self, "W_d", frozen_array(check_psd("W_d", self.W_d, NF)))
+        object.__setattr__(self, "R_v", frozen_array(check_psd("R_v", self.R_v, NX)))
 
 
 @dataclass(frozen=True)
@@ -188,8 +183,8 @@ class MPCConfig:
         R = as_array("R", self.R, (NF,))
         if np.any(R <= 0):
             raise ValueError("R must be > 0 element-wise")
-        object.__setattr__(self, "Q", _frozen(Q))
-        object.__setattr__(self, "R", _frozen(R))
+        object.__setattr__(self, "Q", frozen_array(Q))
+        object.__setattr__(self, "R", frozen_array(R))
         object.__setattr__(self, "F_max", check_positive("F_max", self.F_max))
         object.__setattr__(self, "eps", check_eps("eps", self.eps))
         object.__setattr__(self, "tol", check_positive("tol", self.tol))

@@ -12,6 +12,7 @@ import numpy as np
 
 __all__ = [
     "as_array",
+    "frozen_array",
     "check_eps",
     "check_finite",
     "check_positive",
@@ -93,3 +94,10 @@ def check_psd(name: str, value, n: int | None = None, *, tol: float = 1e-9) -> n
     if mat.size and np.linalg.eigvalsh(0.5 * (mat + mat.T)).min() < -tol * scale:
         raise ValueError(f"{name} must be positive semidefinite (smallest eigenvalue < 0)")
     return 0.5 * (mat + mat.T)
+
+
+def frozen_array(value) -> np.ndarray:
+    """A read-only float copy of ``value`` (the array fields of the frozen dataclasses)."""
+    arr = np.array(value, dtype=float)
+    arr.setflags(write=False)
+    return arr

@@ -31,7 +31,7 @@ import numpy as np
 
 from ..params import NF, NX, EstimatorParams, MPCConfig, NoiseParams, USVParams
 from ..reference import RampReference
-from ..validation import as_array, check_finite, check_positive
+from ..validation import as_array, check_finite, check_positive, frozen_array
 
 try:
     import tomllib
@@ -285,8 +285,8 @@ class Scenario:
             raise ValueError(f"plant_substeps must be an integer >= 1, got {sub!r}")
         object.__setattr__(self, "T_sim", T_sim)
         object.__setattr__(self, "plant_substeps", int(sub))
-        object.__setattr__(self, "x0", _frozen(as_array("x0", self.x0, (NX,))))
-        object.__setattr__(self, "F0", _frozen(as_array("F0", self.F0, (NF,))))
+        object.__setattr__(self, "x0", frozen_array(as_array("x0", self.x0, (NX,))))
+        object.__setattr__(self, "F0", frozen_array(as_array("F0", self.F0, (NF,))))
         object.__setattr__(self, "obstacles", tuple(self.obstacles))
         object.__setattr__(self, "state_constraints", tuple(self.state_constraints))
         if not all(isinstance(c, StateConstraint) for c in self.state_constraints):
@@ -420,10 +420,6 @@ def _meta(doc: dict) -> dict:
     return meta
 
 
-def _frozen(value) -> np.ndarray:
-    arr = np.array(value, dtype=float)
-    arr.setflags(write=False)
-    return arr
 
 
 def _build(section: str, cls, entries: dict):
