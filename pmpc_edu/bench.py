@@ -271,8 +271,22 @@ def _one_horizon(scenario, N, steps, seed, casadi) -> dict:
     return out
 
 
+def reproduce_wall_time(seed: int = 0) -> float:
+    """Wall time [s] of the full ``pmpc-edu reproduce`` job (both controllers, 70 s each,
+    figures and result files) into a temporary directory; measured, never estimated."""
+    import tempfile
+
+    from .reproduce import reproduce
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        reproduce(tmp, seed=seed, progress=False)
+        return time.perf_counter() - t0
+
+
 def run_bench(horizons=(20, 40, 60), steps: int = 30, json_out=None, *, scenario="paper",
-              seed: int = 0, casadi: bool = True, progress=None) -> dict:
+              seed: int = 0, casadi: bool = True, progress=None,
+              time_reproduce: bool = False) -> dict:
     """Run the benchmark for each horizon; return (and optionally write) the issue-8 JSON.
 
     Parameters
@@ -295,8 +309,9 @@ def run_bench(horizons=(20, 40, 60), steps: int = 30, json_out=None, *, scenario
     Returns
     -------
     dict
-        ``{"horizons": {"20": {...}, ...}, "reproduce_wall_s": None, "meta": {...}}``;
-        ``reproduce_wall_s`` is not measured here (null, never estimated).
+        ``{"horizons": {"20": {...}, ...}, "reproduce_wall_s": ..., "meta": {...}}``;
+        ``reproduce_wall_s`` is the measured wall time of the full reproduce job when
+        ``time_reproduce`` is set, else null (never estimated).
     """
     horizons = parse_horizons(horizons)
     if int(steps) != steps or steps < 2:
@@ -308,6 +323,10 @@ def run_bench(horizons=(20, 40, 60), steps: int = 30, json_out=None, *, scenario
         if progress is not None:
             progress(f"bench: N = {N}, {steps} steps")
         result["horizons"][str(N)] = _one_horizon(scenario, N, int(steps), seed, casadi)
+    if time_reproduce:
+        if progress is not None:
+            progress("bench: timing the full reproduce job")
+        result["reproduce_wall_s"] = reproduce_wall_time(seed)
     result["meta"] = _meta(scenario, horizons, int(steps), seed, time.perf_counter() - t0)
     result["meta"]["load_average_start"] = load0
     if json_out is not None:
@@ -358,6 +377,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     p.add_argument("--scenario", default="paper", help="scenario name or path (default paper)")
     p.add_argument("--no-casadi", dest="casadi", action="store_false", help="skip CasADi")
+    p.add_argument("--no-reproduce", dest="time_reproduce", action="store_false",
+                   help="do not time the full reproduce job")
     p.set_defaults(func=run_cli)
 
 
@@ -367,8 +388,11 @@ def run_cli(args) -> int:
 
     result = run_bench(args.horizons, args.steps, args.json_out, scenario=args.scenario,
                        seed=args.seed, casadi=args.casadi,
-                       progress=lambda m: print(m, file=sys.stderr))
+                       progress=lambda m: print(m, file=sys.stderr),
+                       time_reproduce=args.time_reproduce)
     print(format_table(result))
+    if result["reproduce_wall_s"] is not None:
+        print(f"\nfull reproduce wall time: {result['reproduce_wall_s']:.1f} s")
     for N, r in result["horizons"].items():
         for name, why in r.get("skipped", {}).items():
             print(f"N = {N}: {name} skipped: {why}", file=sys.stderr)

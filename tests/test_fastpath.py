@@ -258,7 +258,8 @@ def test_bench_layout_and_cli(tmp_path, capsys):
     parser = argparse.ArgumentParser()
     bench.add_parser(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["bench", "--horizons", "3", "--steps", "2", "--no-casadi",
-                              "--scenario", str(DATA / "short.toml"), "--json", str(out)])
+                              "--no-reproduce", "--scenario", str(DATA / "short.toml"),
+                              "--json", str(out)])
     assert args.func(args) == 0
     assert "| N = 3 |" in capsys.readouterr().out
     assert json.loads(out.read_text())["meta"]["steps"] == 2
