@@ -77,8 +77,9 @@ def _scenario(name, N, **mpc):
 
 def _paired_iterations(sc, steps, seed) -> dict:
     """Closed loop in which every SQP iteration is solved by both paths (item 1)."""
-    ctrl = ProbabilisticNMPC(sc)
+    ctrl = ProbabilisticNMPC(sc, fast=False)  # its _solve is the plain cvxpy path
     fast = ClarabelFastPath.for_controller(ctrl)
+    fast.measure_cpu = True
     cvxpy_solve = ctrl._solve
     rec = {k: [] for k in ("cvxpy", "fast", "cvxpy_cpu", "fast_cpu", "floor", "floor_cpu", "diff",
                              "agree")}
@@ -120,9 +121,7 @@ def _paired_iterations(sc, steps, seed) -> dict:
 def _step_times(sc, steps, seed, fast: bool) -> tuple[dict, dict]:
     """Wall and process-CPU time of ProbabilisticNMPC.step along a closed loop with one path
     (item 2)."""
-    ctrl = ProbabilisticNMPC(sc)
-    if fast:
-        ctrl._solve = ClarabelFastPath.for_controller(ctrl).solve_as_controller
+    ctrl = ProbabilisticNMPC(sc, fast=fast)
     cpu, step = [], ctrl.step
 
     def timed(*args):
@@ -166,10 +165,8 @@ def _casadi_solvers(ctrl) -> tuple[dict, dict]:
 def _deterministic(sc, steps, seed, casadi: bool) -> dict:
     """Converged SQP, RTI, IPOPT and fatrop at the same states (item 3)."""
     sc = sc.replace(obstacles=(), mpc=dataclasses.replace(sc.mpc, tol=1e-6))
-    conv = ProbabilisticNMPC(sc, NoTightening(), max_iter=50)
+    conv = ProbabilisticNMPC(sc, NoTightening(), max_iter=50)  # both on the fast path
     rti = ProbabilisticNMPC(sc, NoTightening(), max_iter=1)
-    for c in (conv, rti):
-        c._solve = ClarabelFastPath.for_controller(c).solve_as_controller
     solvers, skipped = _casadi_solvers(conv) if casadi else ({}, {"casadi": "not requested"})
     rec = {k: [] for k in ("conv", "rti", "conv_cpu", "rti_cpu", "it", "gap", "gap_rti",
                            *solvers, *[f"{n}_cpu" for n in solvers])}

@@ -207,6 +207,13 @@ class ProbabilisticNMPC:
                 f"max_obstacles must be >= the scenario's {len(self.obstacles)} obstacles"
             )
         self.solver_options = dict(solver_options or {})
+        if terminal_set:
+            # The terminal cone is degenerate at its solution: with Clarabel's default 1e-8
+            # tolerances the primal residual grows again once the gap is tiny and the solve
+            # ends "AlmostSolved" (measured: 14 of 50 steps fell back). Tolerances 1e-6 (gap)
+            # and 1e-7 (feasibility) stop before that; the user's settings take precedence.
+            for key, val in (("tol_gap_abs", 1e-6), ("tol_gap_rel", 1e-6), ("tol_feas", 1e-7)):
+                self.solver_options.setdefault(key, val)
         cfg = scenario.mpc
         self.N, self.Ts = cfg.N, cfg.Ts
         self.p = scenario.usv

@@ -173,6 +173,9 @@ class ClarabelFastPath:
         if self.verify < 0:
             raise ValueError(f"verify must be an int >= 0, got {verify!r}")
         self.n_rebuilds, self.n_solves, self.n_retries = 0, 0, 0
+        #: also record the solve's process CPU time in ``timings["solve_cpu"]`` (for benchmarks;
+        #: ``time.process_time`` is a system call that costs up to ~1 ms on a loaded machine)
+        self.measure_cpu = False
         self.status, self.value, self.result = None, None, None
         self.timings: dict = {}
         self._solver = None
@@ -316,7 +319,8 @@ class ClarabelFastPath:
             except Exception:  # pattern or dimensions refused: rebuild once
                 self.n_rebuilds += 1
                 self._new_solver(*self._csc(P_vals, q, A_vals, b))
-        t2, c2 = time.perf_counter(), time.process_time()
+        t2 = time.perf_counter()
+        c2 = time.process_time() if self.measure_cpu else 0.0
         res = self._solver.solve()
         if self._status(res) not in (cps.OPTIMAL, cps.INFEASIBLE, cps.UNBOUNDED):
             # An updated solver keeps the equilibration computed for its first data; on a hard
@@ -325,7 +329,8 @@ class ClarabelFastPath:
             self.n_retries += 1
             self._new_solver(*self._csc(P_vals, q, A_vals, b))
             res = self._solver.solve()
-        t3, c3 = time.perf_counter(), time.process_time()
+        t3 = time.perf_counter()
+        c3 = time.process_time() if self.measure_cpu else 0.0
         self.n_solves += 1
         self.result = res
         status = self._status(res)

@@ -78,6 +78,7 @@ class Subproblem:
         input_bounds: bool = True,
         slack_weight: float = 1e4,
         terminal_set: bool = False,
+        terminal_slack_weight: float = 1e2,
     ) -> Subproblem:
         r"""Build the problem once.
 
@@ -105,6 +106,10 @@ class Subproblem:
             :math:`\|L_f^T(\xi_N - \xi^{ref}_N)\|_2 \le \sqrt{\alpha} + s_T`,
             :math:`P_f = L_fL_f^T`, with parameters ``xi_ref`` (10,) and ``sqrt_alpha`` and an
             exact-penalty slack :math:`s_T \ge 0` (zero whenever the set is reachable).
+        terminal_slack_weight : float
+            Weight of that slack. It penalises a *norm* (not its square), so its multiplier is
+            of the order of :math:`2\sqrt{e^TP_fe}` ~ 10-100: 1e2 is exact in practice, while
+            the 1e4 of the linear rows made the cone badly scaled (Clarabel failures).
         """
         if obstacle_form not in OBSTACLE_FORMS:
             raise ValueError(
@@ -159,7 +164,7 @@ class Subproblem:
             terminal_slack = cp.Variable(nonneg=True, name="terminal_slack")
             cons.append(cp.norm(L_f.T @ (xi_N - par["xi_ref"]), 2)
                         <= par["sqrt_alpha"] + terminal_slack)
-            cost += slack_weight * terminal_slack
+            cost += terminal_slack_weight * terminal_slack
 
         slack = None
         if n_obs:

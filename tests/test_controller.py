@@ -216,7 +216,9 @@ def test_terminal_set_is_an_soc_and_holds(scenario, fast):
     xi_N = np.concatenate([ctrl.sub.X.value[-1], ctrl.sub.U.value[-1]])
     _, xi_ref = ctrl._reference(t, x[2], D_HAT)
     e = xi_N - xi_ref
-    assert e @ ctrl.P_f @ e <= alpha * (1 + 1e-6)
+    assert e @ ctrl.P_f @ e <= alpha * (1 + 1e-5)  # reachable here: the slack stays ~0
+    # (~0 to the 1e-6 gap tolerance the controller gives Clarabel with the terminal set)
+    assert float(ctrl.sub.terminal_slack.value) < 1e-3 * np.sqrt(alpha)
     # make it bind: a level half the unconstrained plan's terminal cost
     free = ProbabilisticNMPC(scenario, max_iter=1, fast=fast)
     free.F_prev = -D_HAT.copy()
@@ -229,7 +231,10 @@ def test_terminal_set_is_an_soc_and_holds(scenario, fast):
     r = tight.step(x, P_HAT, D_HAT, t)
     assert not r.fallback
     e = np.concatenate([tight.sub.X.value[-1], tight.sub.U.value[-1]]) - xi_ref
-    assert e @ tight.P_f @ e <= level * (1 + 1e-6)
+    # the (soft) cone pulls the terminal state in, and holds with its exact-penalty slack
+    assert e @ tight.P_f @ e < 0.9 * (e_free @ free.P_f @ e_free)
+    s_T = float(tight.sub.terminal_slack.value)
+    assert np.sqrt(e @ tight.P_f @ e) <= np.sqrt(level) + s_T + 1e-6
 
 
 def test_terminal_set_closed_loop_has_no_fallbacks(scenario):

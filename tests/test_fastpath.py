@@ -24,7 +24,8 @@ TOL = 1e-6
 
 def _controller(name, obstacles="penalty", **kw):
     sc = load(DATA / f"{name}.toml")
-    return sc, ProbabilisticNMPC(sc, obstacles=obstacles, **kw)
+    # fast=False: the controller's own _solve is then the plain cvxpy path to compare against
+    return sc, ProbabilisticNMPC(sc, obstacles=obstacles, fast=False, **kw)
 
 
 def _primed(name="short", obstacles="halfplane", **kw):
@@ -39,17 +40,20 @@ def _close(a, b, tol=TOL):
 
 
 @pytest.mark.parametrize(
-    "name, obstacles", [("short", "penalty"), ("short", "halfplane"), ("short_channel", "penalty")]
+    "name, obstacles, kw",
+    [("short", "penalty", {}), ("short", "halfplane", {}), ("short_channel", "penalty", {}),
+     ("short", "chance", {}), ("short", "penalty", {"terminal_set": True})],
 )
-def test_closed_loop_matches_cvxpy_path(name, obstacles):
+def test_closed_loop_matches_cvxpy_path(name, obstacles, kw):
     """Every SQP iteration of a 50-step noisy closed loop is solved by both paths on the same
     parameter values; plans, states, slacks and optimal values agree to solver tolerance and
     the persistent solver is never rebuilt (fixed sparsity pattern)."""
-    sc, ctrl = _controller(name, obstacles)
+    sc, ctrl = _controller(name, obstacles, **kw)
     fast = ClarabelFastPath.for_controller(ctrl, verify=3)
     cvxpy_solve = ctrl._solve
     sub = ctrl.sub
-    watched = [v for v in (sub.U, sub.dU, sub.X, sub.slack, sub.state_slack) if v is not None]
+    watched = [v for v in (sub.U, sub.dU, sub.X, sub.slack, sub.state_slack, sub.terminal_slack)
+               if v is not None]
     log = []
 
     def both():
@@ -63,10 +67,21 @@ def test_closed_loop_matches_cvxpy_path(name, obstacles):
     ctrl._solve = both
     res = simulate(sc, ctrl, seed=7, T_sim=5.0)
     assert len(res.t) == 51 and len(log) >= 50
+    # On the QP cases both paths agree on every solve. With second-order cones (the chance
+    # margin's geometry, the terminal set) Clarabel's "inaccurate" verdict can differ between
+    # the persistent solver (no presolve, explicit zeros kept, retried from scratch once) and
+    # cvxpy's fresh solver; such a pair is allowed only as {optimal, optimal_inaccurate}, in at
+    # most 5 % of the solves, and wherever both are optimal the solutions must agree.
+    hard = bool(kw) or obstacles == "chance"
+    mismatched = 0
     for ok_ref, st_ref, ok, st, ref, got in log:
-        assert (ok, st) == (ok_ref, st_ref)
+        if (ok, st) != (ok_ref, st_ref):
+            assert hard and {st, st_ref} == {"optimal", "optimal_inaccurate"}, (st, st_ref)
+            mismatched += 1
+            continue
         for a, b in zip(got, ref, strict=True):
             assert _close(a, b), (a, b)
+    assert mismatched <= 0.05 * len(log)
     assert fast.n_rebuilds == 0 and fast.n_solves == len(log)
     if name == "short" and obstacles == "halfplane":
         assert sub.slack is not None
