@@ -59,7 +59,6 @@ def _count(name: str, value, minimum: int = 1) -> int:
 
 MODES = ("probabilistic", "traditional")
 _OK = {"optimal"}
-_INACCURATE = {"optimal_inaccurate"}
 
 
 @dataclass
