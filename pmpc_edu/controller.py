@@ -88,7 +88,11 @@ class StepResult:
         iteration failed; the last accepted iterate is used) or ``"fallback_shifted"`` /
         ``"fallback_lqr"``.
     solver_status : str
-        Clarabel's status of the last solve (cvxpy's name), or the exception text.
+        Status of the last solve, in cvxpy's names (``optimal``, ``optimal_inaccurate``,
+        ``infeasible``, ``user_limit``, ...), or ``"SolverError: ..."``.
+    clarabel_status : str or None
+        Clarabel's own status string of the last solve (``Solved``, ``AlmostSolved``,
+        ``MaxIterations``, ...) on the fast path; None on the cvxpy path, which hides it.
     iterations : int
         SQP iterations attempted.
     solve_time : float
@@ -133,6 +137,7 @@ class StepResult:
     obstacle_active: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     step_norms: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
+    clarabel_status: str | None = None
 
 
 class ProbabilisticNMPC:
@@ -243,6 +248,7 @@ class ProbabilisticNMPC:
                     "> 0); with terminal_eps = 0 P_f is singular — use terminal_eps > 0"
                 )
         self._clock = {}
+        self._raw_status = None
         self.fast = None
         if fast:
             from .fastpath import ClarabelFastPath
@@ -381,7 +387,10 @@ class ProbabilisticNMPC:
         if self.fast is not None:
             out = self.fast.solve_as_controller()
             self._clock["solve_wall"] += time.perf_counter() - tic
+            res = self.fast.result
+            self._raw_status = None if res is None else str(res.status)
             return out
+        self._raw_status = None  # cvxpy does not expose Clarabel's own status string
         try:
             self.sub.problem.solve(solver=cp.CLARABEL, **self.solver_options)
         except cp.error.SolverError as exc:
@@ -550,7 +559,7 @@ class ProbabilisticNMPC:
             solver_status=solver_status, iterations=it, solve_time=solve_time,
             wall_time=time.perf_counter() - t0, fallback=False, cost=cost,
             cov_cost=float(J_v), obstacle_active=ctx["active"], step_norms=steps,
-            timings=dict(self._clock),
+            timings=dict(self._clock), clarabel_status=self._raw_status,
         )
 
     def _fallback(self, x_hat, P_hat, d_hat, ref, xi_ref, solver_status, it, solve_time, t0,
@@ -586,4 +595,5 @@ class ProbabilisticNMPC:
             solver_status=solver_status, iterations=it, solve_time=solve_time,
             wall_time=time.perf_counter() - t0, fallback=True, cov_cost=float(J_v),
             obstacle_active=active, timings=dict(self._clock),
+            clarabel_status=self._raw_status,
         )

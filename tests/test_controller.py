@@ -49,6 +49,7 @@ def test_margins_follow_tightening(scenario):
         ctrl = ProbabilisticNMPC(scenario, tightening=tight)
         res[tight.name] = ctrl.step(_x(scenario), P_HAT, D_HAT, 0.0)
     np.testing.assert_array_equal(res["none"].margins_u, 0.0)
+    assert res["none"].clarabel_status == "Solved"  # the raw status, on the default fast path
     sig = np.sqrt(np.einsum("kii->ki", res["cantelli"].Sigma_u))
     np.testing.assert_allclose(res["cantelli"].margins_u, 3.0 * sig, rtol=1e-9)  # eps = 0.1
     assert np.all(res["cantelli"].margins_u > res["gaussian"].margins_u)
@@ -140,6 +141,7 @@ def test_fallback_on_solver_limits(scenario, options):
     ctrl = ProbabilisticNMPC(scenario, solver_options=options)
     r = ctrl.step(_x(scenario), P_HAT, D_HAT, 0.0)
     assert r.fallback and r.status == "fallback_lqr"
+    assert r.clarabel_status in ("MaxIterations", "MaxTime", "AlmostSolved", None)
     assert r.solver_status in ("user_limit", "optimal_inaccurate", "infeasible_inaccurate",
                                "unbounded_inaccurate") or r.solver_status.startswith("SolverError")
     assert np.all(np.isfinite(r.F)) and np.all(np.abs(r.F) <= 30.0 - r.margins_u[0] + 1e-12)
