@@ -93,6 +93,9 @@ class StepResult:
     clarabel_status : str or None
         Clarabel's own status string of the last solve (``Solved``, ``AlmostSolved``,
         ``MaxIterations``, ...) on the fast path; None on the cvxpy path, which hides it.
+    terminal_slack : float
+        With ``terminal_set``: how far the accepted plan's terminal error lies outside the
+        terminal ellipsoid, in the norm sqrt(e'P_f e) (0 inside). The set is soft, so check it.
     iterations : int
         SQP iterations attempted.
     solve_time : float
@@ -138,6 +141,7 @@ class StepResult:
     step_norms: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
     clarabel_status: str | None = None
+    terminal_slack: float = 0.0
 
 
 class ProbabilisticNMPC:
@@ -241,7 +245,7 @@ class ProbabilisticNMPC:
         self.terminal_set = terminal_set
         if terminal_set:
             self.Sigma_bar = self._stationary_covariance()
-            alpha = self.terminal_level(-np.asarray(scenario.noise.d_mean, float))
+            alpha = self.terminal_level(np.asarray(scenario.noise.d_mean, float))
             if not (np.isfinite(alpha) and alpha > 0):
                 raise ValueError(
                     f"terminal_set: the terminal-set level is {alpha!r} (must be finite and "
@@ -427,6 +431,9 @@ class ProbabilisticNMPC:
                 J += w * np.sum(np.maximum(0.0, R_o + ctx["obs_margin"][o] - dist))
         if self.sub.n_state_rows:
             J += w * np.sum(np.maximum(0.0, X[1:] @ self.H_state.T - ctx["x_bound"]))
+        if self.terminal_set:  # the soft terminal cone, priced as the subproblem prices it
+            dist = np.sqrt(max(float(xi_err @ self.P_f @ xi_err), 0.0))
+            J += self.sub.terminal_slack_weight * max(0.0, dist - ctx["sqrt_alpha"])
         return float(J)
 
     def _linearise(self, x_hat, U_bar, d_hat, P_hat, t, ctx):
@@ -497,14 +504,15 @@ class ProbabilisticNMPC:
         if N > 1:
             sub.set("q_ref", ref[1:N] * cfg.Q)
         sub.set("p_ref", self.P_f @ xi_ref)
+        ctx = {"ref": ref, "xi_ref": xi_ref}
         if self.terminal_set:
+            ctx["sqrt_alpha"] = float(np.sqrt(self.terminal_level(d_hat)))
             sub.set("xi_ref", xi_ref)
-            sub.set("sqrt_alpha", np.sqrt(self.terminal_level(d_hat)))
+            sub.set("sqrt_alpha", ctx["sqrt_alpha"])
         if self.U_prev is None:
             U_bar = np.tile(self.F_prev, (N, 1))
         else:
             U_bar = np.vstack([self.U_prev[1:], self.U_prev[-1:]])
-        ctx = {"ref": ref, "xi_ref": xi_ref}
         ctx["active"], ctx["p_avoid"] = self._obstacle_activation(x_hat, t)
 
         best, merit_best = None, np.inf
@@ -560,7 +568,15 @@ class ProbabilisticNMPC:
             wall_time=time.perf_counter() - t0, fallback=False, cost=cost,
             cov_cost=float(J_v), obstacle_active=ctx["active"], step_norms=steps,
             timings=dict(self._clock), clarabel_status=self._raw_status,
+            terminal_slack=self._terminal_excess(U, X, ctx),
         )
+
+    def _terminal_excess(self, U, X, ctx) -> float:
+        """sqrt(e'P_f e) - sqrt(alpha), floored at 0, of a plan (0 without a terminal set)."""
+        if not self.terminal_set:
+            return 0.0
+        e = np.concatenate([X[self.N], U[self.N - 1]]) - ctx["xi_ref"]
+        return max(0.0, float(np.sqrt(max(e @ self.P_f @ e, 0.0))) - ctx["sqrt_alpha"])
 
     def _fallback(self, x_hat, P_hat, d_hat, ref, xi_ref, solver_status, it, solve_time, t0,
                   active):
@@ -579,6 +595,9 @@ class ProbabilisticNMPC:
             err[2] = wrap_angle(err[2])
             U = np.tile(self.F_prev + self.K_lqg @ err, (N, 1))
             kind = "fallback_lqr"
+            # its plan is a constant, not an SQP plan: the next fallback re-evaluates the law
+            # rather than shifting this plan (which would freeze the thrust)
+            self._n_fallback = max(self._n_fallback, N)
         X_bar = self._rollout(x_hat, U, d_hat)
         _, A_d, B_d = rk4_linearise(X_bar[:-1], U + d_hat, self.p, self.Ts)
         Sigma_x, Sigma_u, margins_u, margins_x, J_v = self._uncertainty(A_d, B_d, P_hat)

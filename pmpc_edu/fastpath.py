@@ -311,7 +311,8 @@ class ClarabelFastPath:
             self._checks_left -= 1
         P_vals, q, q0, A_vals, b = self._map.apply(self.parameter_vector())
         t1 = time.perf_counter()
-        if self._solver is None:
+        fresh = self._solver is None
+        if fresh:
             self._new_solver(*self._csc(P_vals, q, A_vals, b))
         else:
             try:
@@ -319,13 +320,16 @@ class ClarabelFastPath:
             except Exception:  # pattern or dimensions refused: rebuild once
                 self.n_rebuilds += 1
                 self._new_solver(*self._csc(P_vals, q, A_vals, b))
+                fresh = True
         t2 = time.perf_counter()
         c2 = time.process_time() if self.measure_cpu else 0.0
         res = self._solver.solve()
-        if self._status(res) not in (cps.OPTIMAL, cps.INFEASIBLE, cps.UNBOUNDED):
+        if not fresh and self._status(res) not in (cps.OPTIMAL, cps.INFEASIBLE, cps.UNBOUNDED,
+                                                    cps.USER_LIMIT):
             # An updated solver keeps the equilibration computed for its first data; on a hard
             # instance that can end "inaccurate" where a fresh solve (what problem.solve does)
-            # succeeds. Retry once from scratch, counted in n_retries.
+            # succeeds. Retry once from scratch, counted in n_retries (not when the solver was
+            # built for this very solve, and not on a user limit: the result would repeat).
             self.n_retries += 1
             self._new_solver(*self._csc(P_vals, q, A_vals, b))
             res = self._solver.solve()

@@ -41,7 +41,7 @@ from . import metrics
 from . import obstacles as obs
 from .controller import ProbabilisticNMPC
 from .params import NoiseParams
-from .simulate import package_versions, simulate
+from .simulate import number_of_steps, package_versions, simulate
 from .subproblem import OBSTACLE_FORMS
 from .tightening import get_tightening
 from .validation import check_eps, check_positive
@@ -363,8 +363,7 @@ def run_montecarlo(scenario, combinations, runs: int, *, seed: int = 0, jobs: in
     if isinstance(jobs, bool) or int(jobs) != jobs or jobs < 1:
         raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
     T_sim = scenario.T_sim if T_sim is None else check_positive("T_sim", T_sim)
-    if round(T_sim / scenario.mpc.Ts) < 1:
-        raise ValueError(f"T_sim must be at least Ts = {scenario.mpc.Ts} s, got {T_sim!r}")
+    number_of_steps(T_sim, scenario.mpc.Ts)  # the same rule as simulate, before any run
     for combo in combinations:
         combo.controller(scenario)  # refuse before any run
     t0 = time.perf_counter()

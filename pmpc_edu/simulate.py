@@ -30,7 +30,7 @@ from .discretize import rk4_step
 from .estimation import EKF, DisturbanceObserver
 from .params import NF, NX
 
-__all__ = ["SimResult", "simulate", "noise_realisation", "package_versions"]
+__all__ = ["SimResult", "simulate", "noise_realisation", "number_of_steps", "package_versions"]
 
 
 def package_versions() -> dict:
@@ -45,6 +45,19 @@ def package_versions() -> dict:
         except md.PackageNotFoundError:
             out[name] = None
     return out
+
+
+def number_of_steps(T_sim, Ts: float) -> int:
+    """Number of samples of a run of length ``T_sim``; raises unless T_sim is a finite,
+    positive multiple of Ts (a run is never silently shortened or lengthened)."""
+    try:
+        T = float(T_sim)
+    except (TypeError, ValueError):
+        raise ValueError(f"T_sim must be a number, got {T_sim!r}") from None
+    n = int(round(T / Ts)) if np.isfinite(T) else 0
+    if n < 1 or abs(n * Ts - T) > 1e-9 * max(1.0, T):
+        raise ValueError(f"T_sim must be a positive multiple of Ts = {Ts} s, got {T_sim!r}")
+    return n
 
 
 def noise_realisation(scenario, seed, n_steps: int):
@@ -170,12 +183,9 @@ def simulate(scenario, controller: ProbabilisticNMPC, seed=0, *, T_sim: float | 
         Show a progress bar (default: when stderr is a terminal).
     """
     Ts = scenario.mpc.Ts
-    T_sim = scenario.T_sim if T_sim is None else float(T_sim)
-    if not np.isfinite(T_sim) or T_sim <= 0:
-        raise ValueError(f"T_sim must be a finite number > 0, got {T_sim!r}")
-    n = int(round(T_sim / Ts))
-    if n < 1 or abs(n * Ts - T_sim) > 1e-9 * max(1.0, T_sim):
-        raise ValueError(f"T_sim must be a positive multiple of Ts = {Ts} s, got {T_sim!r}")
+    T_sim = scenario.T_sim if T_sim is None else T_sim
+    n = number_of_steps(T_sim, Ts)
+    T_sim = float(T_sim)
     if controller.scenario is not scenario and controller.scenario != scenario:
         raise ValueError(
             "controller was built for a different scenario than the one simulated "

@@ -64,6 +64,7 @@ class Subproblem:
     obstacle_form: str
     input_bounds: bool
     slack_weight: float
+    terminal_slack_weight: float = 1e2
 
     @classmethod
     def build(
@@ -105,11 +106,12 @@ class Subproblem:
             Add the ellipsoidal terminal set (paper Eq. (15), SPEC §7.3) as a second-order cone
             :math:`\|L_f^T(\xi_N - \xi^{ref}_N)\|_2 \le \sqrt{\alpha} + s_T`,
             :math:`P_f = L_fL_f^T`, with parameters ``xi_ref`` (10,) and ``sqrt_alpha`` and an
-            exact-penalty slack :math:`s_T \ge 0` (zero whenever the set is reachable).
+            penalised slack :math:`s_T \ge 0`.
         terminal_slack_weight : float
-            Weight of that slack. It penalises a *norm* (not its square), so its multiplier is
-            of the order of :math:`2\sqrt{e^TP_fe}` ~ 10-100: 1e2 is exact in practice, while
-            the 1e4 of the linear rows made the cone badly scaled (Clarabel failures).
+            Weight of that slack (a norm, priced linearly). It is **not** an exact penalty: along
+            a ramp the cone's multipliers reach 1e2-1e5, and the 1e4 of the linear rows made the
+            cone so badly scaled that Clarabel failed in 29 of 50 steps. So the terminal set is
+            soft; the controller reports how far each plan lies outside it.
         """
         if obstacle_form not in OBSTACLE_FORMS:
             raise ValueError(
@@ -187,7 +189,7 @@ class Subproblem:
         if not problem.is_dcp(dpp=True):  # pragma: no cover - a build error, not user input
             raise RuntimeError("the MPC subproblem is not DPP")
         return cls(problem, X, U, dU, slack, state_slack, terminal_slack, par, N, n_s, n_obs,
-                   obstacle_form, input_bounds, slack_weight)
+                   obstacle_form, input_bounds, slack_weight, terminal_slack_weight)
 
     def set_dynamics(self, A: np.ndarray, B: np.ndarray, c: np.ndarray) -> None:
         """Write A (N, 6, 6), B (N, 6, 4), c (N, 6) into their parameters.
@@ -219,7 +221,7 @@ class Subproblem:
             raise ValueError(f"parameter {name} must hold finite numbers only")
         if param.is_nonneg() and np.any(arr < 0):
             raise ValueError(f"parameter {name} must be >= 0")
-        param.save_value(arr.copy() if arr.ndim else arr)
+        param.save_value(arr.copy())
 
     def parameters(self) -> list[cp.Parameter]:
         """All parameters, flat."""

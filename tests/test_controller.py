@@ -284,3 +284,36 @@ def test_more_bad_arguments(scenario):
         ctrl.step(_x(scenario), None, D_HAT, 0.0)
     with pytest.raises(ValueError, match="d_hat"):
         ctrl.step(_x(scenario), P_HAT, None, 0.0)
+
+
+def test_lq_fallback_is_re_evaluated_not_frozen(scenario, monkeypatch):
+    """A fallback with no plan uses the LQ law, and so does the next one (re-evaluated at the
+    new state), instead of shifting the LQ law's constant plan."""
+    ctrl = ProbabilisticNMPC(scenario)
+    monkeypatch.setattr(ctrl, "_solve", lambda: (False, "infeasible", 0.0))
+    x = _x(scenario)
+    r1 = ctrl.step(x, P_HAT, D_HAT, 0.0)
+    x2 = x + np.array([0.3, -0.2, 0.05, 0.1, 0.0, 0.0])
+    r2 = ctrl.step(x2, P_HAT, D_HAT, 0.1)
+    assert r1.status == r2.status == "fallback_lqr"
+    assert not np.allclose(r1.F, r2.F)  # the law responds to the new state
+
+
+def test_terminal_set_reports_its_slack_and_rarely_stalls(scenario):
+    from pmpc_edu.simulate import simulate
+
+    sc = scenario.replace(mpc=dataclasses.replace(scenario.mpc, max_iter=10))
+    ctrl = ProbabilisticNMPC(sc, terminal_set=True)
+    steps = []
+    orig = ctrl.step
+
+    def rec(*a, **k):
+        steps.append(orig(*a, **k))
+        return steps[-1]
+
+    ctrl.step = rec
+    simulate(sc, ctrl, seed=1, T_sim=3.0, progress=False)
+    assert all(s.terminal_slack >= 0 for s in steps)
+    assert any(s.terminal_slack > 0 for s in steps)  # on the ramp the soft set is left
+    # the merit prices the cone as the subproblem does: few steps end with a collapsed region
+    assert sum(s.status == "stalled" for s in steps) <= 0.2 * len(steps)
