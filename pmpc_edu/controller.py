@@ -33,11 +33,11 @@ import numpy as np
 
 from . import obstacles as obs
 from .covariance import (
-    ancillary_gains,
+    _propagate,
+    _riccati,
     covariance_cost,
     disturbance_input_aug,
     initial_covariance,
-    propagate_covariance,
     thrust_covariance,
 )
 from .discretize import augment, rk4_linearise, rk4_step
@@ -313,15 +313,11 @@ class ProbabilisticNMPC:
             z = np.zeros
             return z((N + 1, NX, NX)), z((N, NF, NF)), z((N, NF)), z((N, len(self.b_state))), 0.0
         A_aug, B_aug = augment(A_d, B_d)
-        K_anc, _ = ancillary_gains(A_aug, B_aug, self.Q_xi, self.R, self.P_f)
-        Sigma = propagate_covariance(
-            A_aug,
-            B_aug,
-            K_anc,
-            initial_covariance(P_hat),
-            disturbance_input_aug(B_d),
-            self.scenario.noise.W_d,
-        )
+        # the kernels of ancillary_gains / propagate_covariance: Q_xi, R, P_f and W_d are
+        # constants validated at construction, P_hat in step(); nothing is re-checked per step
+        K_anc, _ = _riccati(A_aug, B_aug, self.Q_xi, self.R, self.P_f)
+        Sigma = _propagate(A_aug, B_aug, K_anc, initial_covariance(P_hat),
+                           disturbance_input_aug(B_d), self.scenario.noise.W_d)
         Sigma_u = thrust_covariance(Sigma, K_anc)
         eye = np.eye(NF)
         margins_u = self.tightening.margin(eye, Sigma_u, self.eps)
