@@ -86,12 +86,18 @@ def stream_path(json_out) -> Path:
     return out.with_name(stem + ".runs.jsonl")
 
 
-def study_header(scenario, seed: int, T_sim: float, randomise: bool) -> dict:
-    """What a stream's rows depend on besides the combination and the run index."""
+def study_header(scenario, seed: int, T_sim: float, randomise: bool,
+                 qp_backend: str = "clarabel") -> dict:
+    """What a stream's rows depend on besides the combination and the run index.
+
+    The QP backend is part of it: backends agree to their tolerances, not bit for bit, so a
+    study resumed with another backend would mix two sets of runs.
+    """
     desc = {k: v for k, v in scenario.to_dict().items() if k not in ("path", "modified")}
     digest = hashlib.sha256(json.dumps(desc, sort_keys=True, default=str).encode()).hexdigest()
     return {"format": STREAM_FORMAT, "seed": int(seed), "scenario": scenario.name,
-            "scenario_digest": digest, "T_sim": float(T_sim), "randomise": bool(randomise)}
+            "scenario_digest": digest, "T_sim": float(T_sim), "randomise": bool(randomise),
+            "qp_backend": str(qp_backend)}
 
 
 def _key(combo, run_index) -> str:
@@ -132,7 +138,7 @@ class Stream:
         if not isinstance(head, dict) or head.get("format") != STREAM_FORMAT:
             raise ValueError(f"--resume: {self.path} is not a Monte Carlo stream "
                              f"(first line must be a header with format {STREAM_FORMAT!r})")
-        for field in ("seed", "scenario_digest", "T_sim", "randomise"):
+        for field in ("seed", "scenario_digest", "T_sim", "randomise", "qp_backend"):
             if head.get(field) != self.header[field]:
                 raise ValueError(f"--resume: {self.path} was written with {field} = "
                                  f"{head.get(field)!r}, this study has {self.header[field]!r}")

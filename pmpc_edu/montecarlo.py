@@ -487,7 +487,7 @@ def run_montecarlo(scenario, combinations, runs: int, *, seed: int = 0, jobs: in
     for combo in combinations:
         _controller(scenario, combo, qp_backend)  # refuse before any run
     if stream is not None:
-        header = mcrunner.study_header(scenario, seed, T_sim, randomise)
+        header = mcrunner.study_header(scenario, seed, T_sim, randomise, qp_backend)
         stream = mcrunner.Stream(stream, header, resume)
     elif resume:
         raise ValueError("resume needs a stream (the .runs.jsonl of --json OUT)")

@@ -331,6 +331,10 @@ def test_resume_completes_an_interrupted_study_identically(reference_study, tmp_
     with pytest.raises(ValueError, match="--resume: .* seed = 5, this study has 6"):
         mc.run_montecarlo(sc, COMBOS, 3, seed=6, jobs=1, T_sim=0.5, progress=False,
                           stream=cut, resume=True)
+    with pytest.raises(ValueError, match="--resume: .* qp_backend = 'clarabel', this study "
+                                         "has 'piqp'"):
+        mc.run_montecarlo(sc, COMBOS, 3, seed=5, jobs=1, T_sim=0.5, progress=False,
+                          stream=cut, resume=True, qp_backend="piqp")
 
 
 def test_failed_runs_give_exit_1_and_are_counted(tmp_path, monkeypatch, capsys):
