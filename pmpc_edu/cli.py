@@ -190,6 +190,9 @@ def _add_reproduce_parser(subparsers) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--backend", default="clarabel", choices=sorted(BACKENDS),
                    help="QP backend (default clarabel)")
+    p.add_argument("--jobs", type=int_arg(1, 2), default=2, metavar="J",
+                   help="processes, 1 or 2 (default 2: the two loops and the figures side by "
+                        "side; the results do not depend on it)")
     p.set_defaults(func=_cmd_reproduce)
 
 
@@ -209,6 +212,7 @@ def _cmd_reproduce(args) -> int:
         formats=args.formats,
         progress=False if args.no_progress else None,
         backend=args.backend,
+        jobs=args.jobs,
     )
     print(results_markdown(results))
     print(f"results in {args.out}; wall time {results['meta']['wall_time_s']:.1f} s")

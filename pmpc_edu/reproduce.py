@@ -15,10 +15,14 @@ random numbers, :ref:`choice-noise`) and writes into ``out_dir``::
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import multiprocessing as mp
 import subprocess
+import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +33,7 @@ from .mpc.formulation import Formulation
 from .mpc.sqp import SQPController
 from .outputs import Outputs, check_output_dir, check_output_file
 from .simulate import SimResult, package_versions, simulate
-from .validation import check_positive, check_seed
+from .validation import check_int, check_positive, check_seed
 
 __all__ = [
     "reproduce",
@@ -199,16 +203,54 @@ def check_formats(formats) -> tuple:
     return formats
 
 
-def _write_figures(out: Path, runs: dict, sc, formats: tuple, tx: Outputs) -> list:
-    from .plots.figures import paper_figures
+def _render(key: str, runs: dict, sc, targets: dict) -> str:
+    """Draw one paper figure and save it to ``targets`` (format -> file); return ``key``.
 
-    written = []
-    for key, fig in paper_figures(runs, sc).items():
-        for fmt in formats:
-            path = out / f"{key}.{fmt}"
-            fig.savefig(tx.path(path), dpi=150 if fmt == "png" else None, format=fmt)
-            written.append(path.name)
-    return written
+    The constrained layout is computed for the first format only and then frozen, so every
+    format shows the same layout (and the layout, a third of the drawing time, runs once).
+    """
+    from .plots.figures import paper_figure
+
+    fig = paper_figure(key, runs, sc)
+    for fmt, path in targets.items():
+        fig.savefig(path, dpi=150 if fmt == "png" else None, format=fmt)
+        fig.set_layout_engine("none")
+    return key
+
+
+def _write_figures(out: Path, runs: dict, sc, formats: tuple, tx: Outputs, pool=None) -> list:
+    """Figs. 4-11 in every format, into the transaction ``tx``; with a ``pool`` (one worker)
+    the worker takes figures from the end of the list while this process draws from the front
+    (a figure the worker has not started is cancelled and drawn here)."""
+    from .plots.figures import FIGURES
+
+    targets = {key: {fmt: tx.path(out / f"{key}.{fmt}") for fmt in formats} for key in FIGURES}
+    queued = {}
+    if pool is not None:
+        for key in reversed(list(FIGURES)):
+            queued[key] = pool.submit(_render, key, runs, sc, targets[key])
+    for key in FIGURES:
+        if key not in queued or queued[key].cancel():
+            _render(key, runs, sc, targets[key])
+    for future in queued.values():
+        if not future.cancelled():
+            future.result()  # re-raises a failure in the worker
+    return [f"{key}.{fmt}" for key in FIGURES for fmt in formats]
+
+
+def _job(kind: str, sc, progress, job: dict) -> tuple[SimResult, dict]:
+    """The closed loop of one of the two controllers (:func:`simulate_job`)."""
+    formulation = Formulation.paper() if kind == "probabilistic" else Formulation.traditional()
+    return simulate_job(sc, formulation, progress=progress, **job)
+
+
+def _helper_pool(jobs: int):
+    """A one-worker pool of a forked process for the second half of the work, or a null
+    context (``jobs`` = 1, or no ``fork`` start method: spawning would re-import everything
+    and cost more than it saves)."""
+    if jobs < 2 or sys.platform != "linux" or "fork" not in mp.get_all_start_methods():
+        return contextlib.nullcontext()
+    return ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("fork"))
 
 
 def reproduce(
@@ -219,6 +261,7 @@ def reproduce(
     progress: bool | None = None,
     scenario="paper",
     backend: str = "clarabel",
+    jobs: int = 2,
 ) -> dict:
     """Run both controllers, save the results, Figs. 4-11, ``results.json`` and ``results.md``.
 
@@ -241,6 +284,11 @@ def reproduce(
     backend : str
         QP backend of both controllers (:data:`pmpc_edu.mpc.backends.BACKENDS`; default
         Clarabel, the one the published numbers use).
+    jobs : int
+        Processes (1 or 2): with 2, the traditional loop runs in a forked worker beside the
+        probabilistic one and the figures are shared between the two (Linux only; elsewhere
+        one process). The results do not depend on it; the solve times are measured in
+        whichever process ran the loop.
 
     Returns
     -------
@@ -252,29 +300,34 @@ def reproduce(
     formats = check_formats(formats)
     out = check_output_dir("out_dir", out_dir)
     seed = check_seed("seed", seed)
+    jobs = check_int("jobs", jobs, 1, 2)
     sc = _scenario(scenario)
     T_sim = FAST_T_SIM if fast else sc.T_sim
     t0 = time.perf_counter()
     runs, blocks = {}, {}
-    for kind, formulation in (("probabilistic", Formulation.paper()),
-                              ("traditional", Formulation.traditional())):
-        runs[kind], blocks[kind] = simulate_job(sc, formulation, seed=seed, T_sim=T_sim,
-                                                progress=progress, backend=backend)
-        blocks[kind].pop("meta")
-    tx = Outputs()
-    with tx:
-        for kind in runs:
-            runs[kind].save(out / kind, outputs=tx)
-        results = _finish(out, runs, blocks, sc, formats, seed, fast, T_sim, t0, tx, backend)
+    with _helper_pool(jobs) as pool:
+        job = dict(seed=seed, T_sim=T_sim, backend=backend)
+        other = None if pool is None else pool.submit(_job, "traditional", sc, False, job)
+        runs["probabilistic"], blocks["probabilistic"] = _job("probabilistic", sc, progress, job)
+        runs["traditional"], blocks["traditional"] = (
+            _job("traditional", sc, progress, job) if other is None else other.result())
+        for kind in blocks:
+            blocks[kind].pop("meta")
+        tx = Outputs()
+        with tx:
+            for kind in runs:
+                runs[kind].save(out / kind, outputs=tx)
+            results = _finish(out, runs, blocks, sc, formats, seed, fast, T_sim, t0, tx,
+                              backend, pool)
     return results
 
 
 def _finish(out, runs, blocks, sc, formats, seed, fast, T_sim, t0, tx,
-            backend="clarabel") -> dict:
+            backend="clarabel", pool=None) -> dict:
     """Figures, ``results.json`` and ``results.md`` into the transaction ``tx``."""
     # the avoidance of each run (a run that stopped at its first step has no path)
     paths = {k: avoidance_summary(r, sc) for k, r in runs.items() if len(r.F) > 1}
-    figures = _write_figures(out, runs, sc, formats, tx)
+    figures = _write_figures(out, runs, sc, formats, tx, pool)
     meta = {
         "seed": seed,
         "scenario": sc.name,

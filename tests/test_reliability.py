@@ -94,7 +94,7 @@ def test_reproduce_leaves_nothing_when_a_figure_fails(tmp_path, monkeypatch):
     def job(sc_, kind, **kw):
         return res, {"meta": {}}
 
-    def figures(out, runs, sc_, formats, tx):
+    def figures(out, runs, sc_, formats, tx, pool=None):
         tx.path(out / "fig04.png").write_bytes(b"png")
         raise OSError("no space left on device")
 

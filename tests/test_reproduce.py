@@ -194,6 +194,28 @@ def test_simulate_job_records_the_configuration():
         Formulation.paper(eps=1.0)
 
 
+def test_one_process_gives_the_same_results_and_figures(fast_run, tmp_path):
+    """``jobs=2`` (the default: the traditional loop and half the figures in a forked worker)
+    and ``jobs=1`` (all in this process) write the same runs, numbers and PNG pixels."""
+    from PIL import Image
+
+    out2, res2 = fast_run
+    res1 = rep.reproduce(tmp_path, seed=0, fast=True, progress=False, formats="png", jobs=1)
+    for kind in ("probabilistic", "traditional"):
+        a, b = SimResult.load(out2 / kind), SimResult.load(tmp_path / kind)
+        for name in ("x", "y", "x_hat", "F", "d", "margins_u"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        for key in ("iae_x", "iae_y", "max_abs_thrust", "violations_nominal"):
+            assert res1[kind][key] == res2[kind][key], (kind, key)
+    assert res1["ratios"] == res2["ratios"] and res1["paths"] == res2["paths"]
+    for key in FIGS:
+        a = np.asarray(Image.open(out2 / f"{key}.png"))
+        b = np.asarray(Image.open(tmp_path / f"{key}.png"))
+        assert a.shape == b.shape and np.array_equal(a, b), key
+    with pytest.raises(ValueError, match="jobs must be an integer in \\[1, 2\\]"):
+        rep.reproduce(tmp_path / "x", fast=True, jobs=3)
+
+
 # ----------------------------------------------------------------------------- CLI
 def test_cli_reproduce_fast_returns_0(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(rep, "FAST_T_SIM", 0.5)  # keep the test short; same code path

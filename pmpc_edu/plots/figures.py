@@ -40,6 +40,7 @@ __all__ = [
     "plot_heading",
     "encounter_time",
     "cumulative_abs_error",
+    "paper_figure",
     "paper_figures",
 ]
 
@@ -496,15 +497,18 @@ FIGURES = {
 }
 
 
-def paper_figures(results, scenario=None, **style) -> dict:
-    """Figs. 4-11 as ``{"fig04": Figure, ..., "fig11": Figure}``.
+def paper_figure(key: str, results, scenario=None, **style) -> Figure:
+    """One of Figs. 4-11 (``key`` in :data:`FIGURES`, e.g. ``"fig04"``) as a
+    :class:`matplotlib.figure.Figure` not registered with pyplot (no GUI window, no pyplot
+    memory); save it with ``fig.savefig(path)``."""
+    if key not in FIGURES:
+        raise ValueError(f"key must be one of {', '.join(FIGURES)}; got {key!r}")
+    func, size = FIGURES[key]
+    fig = Figure(figsize=size, layout="constrained")
+    func(fig, results, scenario, **style)
+    return fig
 
-    The figures are :class:`matplotlib.figure.Figure` objects not registered with pyplot (no
-    GUI window, no pyplot memory); save them with ``fig.savefig(path)``.
-    """
-    out = {}
-    for key, (func, size) in FIGURES.items():
-        fig = Figure(figsize=size, layout="constrained")
-        func(fig, results, scenario, **style)
-        out[key] = fig
-    return out
+
+def paper_figures(results, scenario=None, **style) -> dict:
+    """Figs. 4-11 as ``{"fig04": Figure, ..., "fig11": Figure}`` (:func:`paper_figure`)."""
+    return {key: paper_figure(key, results, scenario, **style) for key in FIGURES}
