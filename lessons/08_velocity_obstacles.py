@@ -28,8 +28,10 @@
 # 4. the linearised obstacle terms, and why a half-plane is conservative,
 # 5. a short closed loop: the paper's soft penalty against the hard half-plane and its chance
 #    version,
-# 6. why an obstacle centred on the path can stall a linearised half-plane
-#    ({ref}`choice-paper-obstacles`).
+# 6. why an obstacle centred on the path holds a linearised half-plane back (a near-deadlock,
+#    {ref}`choice-paper-obstacles`),
+# 7. why one avoided point per obstacle makes the vessel brake and loop behind a crossing
+#    obstacle, measured ({ref}`choice-obstacle-per-stage`).
 #
 # Set `PMPC_FAST=1` for shorter closed loops.
 
@@ -269,10 +271,10 @@ plots.show()
 # nominal point ahead of it lies on the line, so every normal $n_i$ points straight back along
 # the path and every half-plane is a wall *perpendicular* to it. A small sideways move does not
 # relax such a wall to first order, so the QP plans to stop in front of it — and the next
-# linearisation, about that plan, gives the same walls: the linearised half-plane can
-# **deadlock**. Only an asymmetry (noise, the current, rounding) tilts the normals and lets the
-# vehicle slide round. Off the line, at (27.5, 26.5) as in the paper scenario, the normals are
-# tilted from the start.
+# linearisation, about that plan, gives the same walls: in exact arithmetic the linearised
+# half-plane would **deadlock**. In practice an asymmetry (noise, the current, rounding) tilts
+# the normals, and the vehicle slows down before it slides round. Off the line, at
+# (27.5, 26.5) as in the paper scenario, the normals are tilted from the start.
 
 # %%
 fig, axes = plots.new_figure(1, 2)
@@ -291,30 +293,36 @@ plots.show()
 approach = RampReference(start=(22.0, 22.0), end=(50.0, 50.0))
 x_start = np.array([22.0, 22.0, np.pi / 4, 0.0, 0.0, 0.0])
 T_d12 = by_mode(full=12.0, fast=7.5)
-progress = {}
+progress, slowest = {}, {}
 for centre in [(27.0, 27.0), (27.5, 26.5)]:
     ob = dataclasses.replace(stationary, position=np.array(centre))
     scen = paper.replace(obstacles=(ob,), reference=approach, x0=x_start)
     res = simulate(scen, ProbabilisticNMPC(scen, obstacles="halfplane"), seed=1, T_sim=T_d12)
-    progress[f"obstacle at {centre}"] = approach.along_track(res.x[:, :2])
+    name = f"obstacle at {centre}"
+    progress[name] = approach.along_track(res.x[:, :2])
+    along_speed = np.diff(progress[name])[20:] / Ts  # after the 2 s start from rest
+    slowest[name] = along_speed.min()
     sep = metrics.min_separation(res, scen)[0]["stationary"]
     print(
-        f"obstacle at {centre}: min separation {sep:.2f} m, progress after 7 s "
-        f"{progress[f'obstacle at {centre}'][70]:.2f} m"
+        f"{name}: min separation {sep:.2f} m, progress after 7 s {progress[name][70]:.2f} m, "
+        f"slowest speed along the path {slowest[name]:.2f} m/s at "
+        f"t = {(np.argmin(along_speed) + 21) * Ts:.1f} s"
     )
 centred, offset = progress.values()
 assert centred[70] < offset[70]  # after 7 s the centred obstacle has held the vehicle back
+assert 0.0 < slowest["obstacle at (27.0, 27.0)"] < slowest["obstacle at (27.5, 26.5)"]
 
 fig, ax = plots.new_figure()
 plots.plot_signals(ax, res.t, progress, ylabel="progress along the path [m]")
-ax.set_title("half-plane: a centred obstacle stalls the approach")
+ax.set_title("half-plane: a centred obstacle holds the approach back")
 plots.show()
 
 # %% [markdown]
-# With the centred obstacle the vehicle creeps toward the wall for a couple of seconds before a
-# side wins (compare the progress around 5–7 s); off the line it steers round sooner. This is
-# why the paper scenario puts the stationary obstacle just off the line
-# ({ref}`choice-paper-obstacles`).
+# With the centred obstacle the vehicle slows down in front of the wall — its speed along the
+# path drops to about half the offset case's (printed above) — before a side wins (compare the
+# progress around 5–7 s); off the line it steers round sooner. It does not stop: the near-
+# deadlock costs about a metre of progress, and is one reason why the paper scenario puts the
+# stationary obstacle just off the line ({ref}`choice-paper-obstacles`).
 #
 # ## 7. One avoided point or one position per stage: the loop
 #
@@ -322,16 +330,61 @@ plots.show()
 # `obstacles="vo_point"`; the default `penalty` applies the same squared hinge at *every* stage
 # against the obstacle's predicted position *at that stage*, $p_B + v_B(t + iT_s)$
 # ({ref}`choice-obstacle-per-stage`). On the paper scenario the single point fails in an
-# instructive way: the reference meets the moving obstacle dead-centre (miss distance 0 at
-# 12 s), so the hinge has no side preference and brakes; once the safety discs overlap,
+# instructive way. The reference meets the moving obstacle dead-centre — at 12 s both are at
+# (12, 12) — so the hinge has no side preference and brakes; once the safety discs overlap,
 # $t_c = 0$ and the point is the obstacle's *current* centre, frozen over the horizon, and the
-# vehicle is pushed sideways with the obstacle until it slides round its front — a loop behind
-# the obstacle. Run both (about a minute each) and compare Fig. 4:
+# vehicle is pushed sideways, ahead of the obstacle, until it slides round its bow: a loop
+# instead of a pass astern of it. First the dead-centre meeting, by hand:
+
+# %%
+t_meet = 12.0
+miss = np.linalg.norm(paper.reference(t_meet)[:2] - moving.position_at(t_meet))
+print(f"at t = {t_meet:g} s: reference {paper.reference(t_meet)[:2]}, obstacle "
+      f"{moving.position_at(t_meet)}, miss distance {miss:.3f} m")
+assert miss < 1e-9
+
+# %% [markdown]
+# Both forms in closed loop on the paper scenario, same seed, up to just past the crossing in
+# fast mode (20 s: the loop is over by then) and to past the stationary obstacle in full mode.
+# The **backtracking** is the largest drop of $x$ or $y$ below its running maximum after the
+# first 3 s (the path runs north-east, so on a loop-free pass neither coordinate ever falls
+# back); above 0.5 m it is a loop. By hand, then against `metrics.path_metrics`:
+
+# %%
+T_loop = by_mode(full=30.0, fast=20.0)
+loop_runs, backtrack = {}, {}
+for form in ("penalty", "vo_point"):
+    res = simulate(paper, ProbabilisticNMPC(paper, obstacles=form), seed=0, T_sim=T_loop)
+    late = res.t >= 3.0
+    drops = [np.max((np.maximum.accumulate(res.x[:, c]) - res.x[:, c])[late]) for c in (0, 1)]
+    pm = metrics.path_metrics(res, paper)
+    np.testing.assert_allclose(max(drops), pm["backtrack"], rtol=1e-12)
+    loop_runs[form], backtrack[form] = res, pm["backtrack"]
+    print(f"{form:9s} backtracking: x {drops[0]:.2f} m, y {drops[1]:.2f} m; min separation "
+          f"from the moving obstacle {pm['obstacles']['moving']['min_sep']:+.2f} m (at "
+          f"{pm['obstacles']['moving']['t_closest']:.1f} s); max heading deviation "
+          f"{pm['max_heading_dev']:.0f} deg")
+assert backtrack["vo_point"] > 0.5 > backtrack["penalty"]
+
+fig, axes = plots.new_figure(1, 2, figsize=(11.0, 4.6))
+plots.plot_trajectories(axes[0], loop_runs, paper.replace(obstacles=(moving,)))
+axes[0].set_title(f"penalty (per stage) vs vo_point (one point), first {T_loop:g} s")
+plots.plot_backtracking(axes[1], loop_runs, axis=0)
+axes[1].set_title("x and its running maximum: the drop is the backtracking")
+plots.show()
+
+# %% [markdown]
+# The per-stage hinge passes astern of the crossing obstacle without falling back (its normals,
+# taken from the obstacle's *future* positions, point astern of it from 12 s on). The single
+# point brakes in front of the obstacle, is carried sideways with it and falls back in $x$
+# (the shaded drop) before it gets round — and in this run the hinge, soft and frozen on the
+# obstacle's current centre, even lets the hulls overlap (negative separation above). That is
+# why the default form is the per-stage one ({ref}`choice-obstacle-per-stage`). The whole
+# 70 s runs:
 #
 #     pmpc-edu reproduce --out per_stage      # the default, per-stage form (both controllers)
 #     pmpc-edu simulate --scenario paper --obstacles vo_point --json vo_point.json --save vo_point
 #
-# and `pmpc_edu.metrics.path_metrics` of the two runs (`backtrack` above 0.5 m is the loop).
 # `obstacles="vo_cone"` keeps the relative *velocity* outside one edge of the cone instead,
 # the side chosen once per encounter. `docs/encounters.md` compares every form over a battery
 # of encounters.

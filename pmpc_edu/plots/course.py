@@ -543,3 +543,88 @@ __all__ += [
     "plot_kappa",
     "plot_rate_intervals",
 ]
+
+
+# --------------------------------------------------------------------------- lessons 08, 14
+
+from ..obstacles import predicted_centres, predicted_covariances  # noqa: E402
+
+
+def plot_obstacle_prediction(ax, obstacle, t: float, N: int, Ts: float, *, n_sigma: float = 3.0,
+                             label=None, **style):
+    r"""An uncertain obstacle's predicted centres and ``n_sigma`` position ellipses at the stages
+    t + i Ts, i = 1..N, with its disc at t (lesson 14, :eq:`eq-cv-tracker`).
+
+    The centres are :func:`pmpc_edu.obstacles.predicted_centres` and the covariances
+    :func:`pmpc_edu.obstacles.predicted_covariances` (the tracker's estimate propagated with the
+    constant-velocity model and its white-noise acceleration). x (north) horizontal.
+
+    Parameters
+    ----------
+    ax : Axes
+    obstacle : :class:`pmpc_edu.obstacles.Obstacle`
+    t : float
+        Time of the prediction [s] (the control step's time).
+    N : int
+        Number of stages.
+    Ts : float
+        Stage length [s].
+    n_sigma : float
+        Ellipse size in standard deviations (> 0).
+    label : str, optional
+        Legend label of the ellipses (default ``"<name>: n_sigma ellipses"``).
+    **style
+        Passed to the ellipses' ``ax.plot`` (e.g. ``color``).
+    """
+    centres = predicted_centres(obstacle, t, N, Ts)
+    covs = predicted_covariances(obstacle, t, N, Ts)
+    now = obstacle.position_at(t)
+    color = style.pop("color", "C3")
+    ax.add_patch(Circle(now, obstacle.radius, color="0.5", alpha=0.35,
+                        label=f"{obstacle.name} at t = {t:g} s"))  # fmt: skip
+    ax.plot(*np.vstack([now, centres]).T, "x-", color=color, ms=3, lw=0.8,
+            label="predicted centres")  # fmt: skip
+    text = f"{obstacle.name}: {n_sigma:g}-sigma ellipses" if label is None else label
+    plot_covariance_ellipses(ax, centres, covs, n_sigma=n_sigma, label=text, color=color,
+                             lw=0.8, **style)  # fmt: skip
+    ax.autoscale_view()
+    return ax
+
+
+def plot_backtracking(ax, results: Mapping, *, axis: int = 0, t_skip: float = 3.0):
+    """One coordinate of each run against time with its running maximum, the drop between
+    them shaded and its largest value after ``t_skip`` marked (lesson 08; the ``backtrack``
+    of :func:`pmpc_edu.metrics.path_metrics`).
+
+    Parameters
+    ----------
+    ax : Axes
+    results : mapping label -> SimResult
+    axis : {0, 1}
+        0 for x (north), 1 for y (east).
+    t_skip : float
+        Drops before this time [s] are not counted (the start-up).
+    """
+    if axis not in (0, 1):
+        raise ValueError(f"axis must be 0 (x) or 1 (y), got {axis!r}")
+    name = ("x (north)", "y (east)")[axis]
+    for i, (label, res) in enumerate(results.items()):
+        c = res.x[:, axis]
+        top = np.maximum.accumulate(c)
+        drop = np.where(res.t >= t_skip, top - c, 0.0)
+        k = int(np.argmax(drop))
+        colour = f"C{i}"
+        ax.plot(res.t, c, color=colour, label=f"{label}: {name}")
+        ax.plot(res.t, top, color=colour, ls="--", lw=0.8)
+        ax.fill_between(res.t, c, top, color=colour, alpha=0.25)
+        ax.annotate(f"{drop[k]:.2f} m", (res.t[k], c[k]), textcoords="offset points",
+                    xytext=(6, -14), color=colour, fontsize="small")  # fmt: skip
+    ax.plot([], [], "k--", lw=0.8, label="running maximum")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(f"{name} [m]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize="small")
+    return ax
+
+
+__all__ += ["plot_obstacle_prediction", "plot_backtracking"]

@@ -125,8 +125,23 @@ def _end_point(results, scenario) -> np.ndarray:
     return np.asarray(_primary(results)[1].ref[-1, :2], float)
 
 
-def _line_style(label: str, style: dict) -> dict:
-    return {"color": COLOURS.get(label), "label": f"{label} NMPC", **style}
+def _line_style(label: str, style: dict, colour: str | None = None) -> dict:
+    return {"color": colour or COLOURS.get(label), "label": f"{label} NMPC", **style}
+
+
+def _run_colours(results) -> dict:
+    """label -> colour: the controllers' own (:data:`COLOURS`), and for other labels (e.g.
+    obstacle forms) the next free colour in order, the same in a figure and its insets."""
+    labels = [label for label, _ in _runs(results)]
+    taken = {COLOURS[label] for label in labels if label in COLOURS}
+    spare = [c for c in ("C0", "C1", "C6", "C8", "C9", "C7") if c not in taken]
+    out, i = {}, 0
+    for label in labels:
+        if label in COLOURS:
+            out[label] = COLOURS[label]
+        else:
+            out[label], i = spare[i % len(spare)], i + 1
+    return out
 
 
 def _plane(ax, title: str):
@@ -180,8 +195,9 @@ def plot_trajectories(ax_or_fig, results, scenario=None, *, insets: bool = True,
     (ax,) = _axes(ax_or_fig, 1)
     label0, first = _primary(results)
     ax.plot(first.ref[:, 0], first.ref[:, 1], **_REF_STYLE, label="reference")
+    colours_of = _run_colours(results)
     for label, res in _runs(results):
-        ax.plot(res.x[:, 0], res.x[:, 1], **_line_style(label, style))
+        ax.plot(res.x[:, 0], res.x[:, 1], **_line_style(label, style, colours_of[label]))
     obstacles = _obstacles(results, scenario)
     t_draw = [0.0 if ob.is_static else encounter_time(first, ob) for ob in obstacles]
     centres = [ob.position_at(t) for ob, t in zip(obstacles, t_draw, strict=True)]
@@ -198,7 +214,7 @@ def plot_trajectories(ax_or_fig, results, scenario=None, *, insets: bool = True,
             track[np.any((track < lo) | (track > hi), axis=1)] = np.nan  # keep the view
             ax.plot(track[:, 0], track[:, 1], ":", color=colour, alpha=0.5, lw=1)
             k = int(np.argmin(np.abs(first.t - t)))
-            ax.plot(*first.x[k, :2], "o", color=COLOURS.get(label0, "C0"), ms=4)
+            ax.plot(*first.x[k, :2], "o", color=colours_of[label0], ms=4)
     ax.autoscale_view()
     _plane(ax, "Fig. 4: trajectories")
     if insets:
@@ -230,15 +246,17 @@ def plot_encounter_inset(ax, results, obstacle: Obstacle, *, half_width: float |
     hw = obstacle.radius + obstacle.rho + 2.5 if half_width is None else half_width
     ax.plot(first.ref[:, 0], first.ref[:, 1], **{**_REF_STYLE, "lw": 0.8})
     times = []
+    colours_of = _run_colours(results)
     for label, res in _runs(results):
         t_r = encounter_time(res, obstacle)
         times.append(f"{t_r:.1f}")
         k = int(np.argmin(np.abs(res.t - t_r)))
-        ax.plot(res.x[:, 0], res.x[:, 1], **{**_line_style(label, style), "lw": 1.2})
-        ax.plot(*res.x[k, :2], "o", color=COLOURS.get(label), ms=3)
+        ax.plot(res.x[:, 0], res.x[:, 1],
+                **{**_line_style(label, style, colours_of[label]), "lw": 1.2})
+        ax.plot(*res.x[k, :2], "o", color=colours_of[label], ms=3)
         if not obstacle.is_static and res is not first:
             ax.add_patch(Circle(tuple(obstacle.position_at(t_r)), obstacle.radius, fill=False,
-                                color=COLOURS.get(label), lw=0.8))
+                                color=colours_of[label], lw=0.8))
     ax.add_patch(Circle(tuple(centre), obstacle.radius, color=colour, alpha=0.4))
     ax.add_patch(Circle(tuple(centre), obstacle.radius + obstacle.rho, fill=False, ls="--",
                         color=colour, lw=0.8))
