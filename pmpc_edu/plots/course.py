@@ -551,7 +551,7 @@ from ..obstacles import predicted_centres, predicted_covariances  # noqa: E402
 
 
 def plot_obstacle_prediction(ax, obstacle, t: float, N: int, Ts: float, *, n_sigma: float = 3.0,
-                             label=None, **style):
+                             label=None, disc: bool = True, **style):
     r"""An uncertain obstacle's predicted centres and ``n_sigma`` position ellipses at the stages
     t + i Ts, i = 1..N, with its disc at t (lesson 14, :eq:`eq-cv-tracker`).
 
@@ -573,6 +573,9 @@ def plot_obstacle_prediction(ax, obstacle, t: float, N: int, Ts: float, *, n_sig
         Ellipse size in standard deviations (> 0).
     label : str, optional
         Legend label of the ellipses (default ``"<name>: n_sigma ellipses"``).
+    disc : bool
+        Draw the obstacle's disc at t and label the centres (default); False for a second
+        prediction of the same obstacle in the same axes.
     **style
         Passed to the ellipses' ``ax.plot`` (e.g. ``color``).
     """
@@ -580,10 +583,11 @@ def plot_obstacle_prediction(ax, obstacle, t: float, N: int, Ts: float, *, n_sig
     covs = predicted_covariances(obstacle, t, N, Ts)
     now = obstacle.position_at(t)
     color = style.pop("color", "C3")
-    ax.add_patch(Circle(now, obstacle.radius, color="0.5", alpha=0.35,
-                        label=f"{obstacle.name} at t = {t:g} s"))  # fmt: skip
+    if disc:
+        ax.add_patch(Circle(now, obstacle.radius, color="0.5", alpha=0.35,
+                            label=f"{obstacle.name} at t = {t:g} s (estimate)"))  # fmt: skip
     ax.plot(*np.vstack([now, centres]).T, "x-", color=color, ms=3, lw=0.8,
-            label="predicted centres")  # fmt: skip
+            label="predicted centres" if disc else None)  # fmt: skip
     text = f"{obstacle.name}: {n_sigma:g}-sigma ellipses" if label is None else label
     plot_covariance_ellipses(ax, centres, covs, n_sigma=n_sigma, label=text, color=color,
                              lw=0.8, **style)  # fmt: skip
