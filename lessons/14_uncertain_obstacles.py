@@ -41,9 +41,9 @@
 # obstacles, the obstacle forms), lesson 09 (Kalman filter, NEES).
 #
 # **Read:** Bar-Shalom, Li & Kirubarajan (2001), *Estimation with Applications to Tracking and
-# Navigation*, Wiley, doi:10.1002/0471221279, §6.2 (the white-noise acceleration model) and
-# §5.4 (NEES); Zhu & Alonso-Mora (2019), Chance-constrained collision avoidance for MAVs in
-# dynamic environments, *IEEE Robotics and Automation Letters* 4(2), 776–783,
+# Navigation*, Wiley, doi:10.1002/0471221279, ch. 6 (the white-noise acceleration model) and
+# ch. 5 (consistency, NEES); Zhu & Alonso-Mora (2019), Chance-constrained collision avoidance
+# for MAVs in dynamic environments, *IEEE Robotics and Automation Letters* 4(2), 776–783,
 # doi:10.1109/LRA.2019.2893494 (the linearised collision chance constraint with the sum of the
 # robot's and the obstacle's covariances).
 #
@@ -468,13 +468,14 @@ plots.show()
 
 # %% [markdown]
 # The soft `penalty` trades intrusion against tracking and passes inside the safety margin;
-# `chance` keeps the margin plus its back-off and passes further off — but look at *how*. At
-# this dead-centre crossing the back-off, 30–45 cm and growing along the horizon (§4), makes
-# the obstacle's disc effectively larger and its per-stage half-planes push the vessel ahead of
-# the obstacle, sideways, until it gets round: a loop like the single avoided point's in
-# lesson 08, which the same form without obstacle noise does not make. `vo_cone`, which keeps
-# the relative *velocity* out of one side of the cone, passes astern without one. Caution costs
-# more than distance: the tightened problem is a different problem, and its geometry matters.
+# `chance` keeps the margin plus its back-off and passes further off — but look at *how*. With
+# the tracked obstacle's back-off, 30–45 cm and growing along the horizon (§4), its per-stage
+# half-planes push the vessel ahead of the obstacle, sideways, until it gets round: a loop like
+# the single avoided point's in lesson 08, which the same form with exact obstacles (a back-off
+# of the vessel's spread only) does not make in this run. `vo_cone`, which keeps the relative
+# *velocity* out of one side of the cone, passes astern without one. A larger back-off is not
+# simply the same pass further off: at a dead-centre crossing it can change which way round
+# the vessel goes.
 #
 # **The tracker inside the loop.** `SimResult` keeps the vessel's history; the tracker's
 # estimates are rebuilt exactly from the run's recorded seed (`res.meta["seed"]`) with
@@ -520,8 +521,9 @@ plots.show()
 # encounter only when its time to collision is at most $\tau$ (`mpc.vo_horizon`, a placeholder
 # of 5 s, about three horizons $NT_s$; {ref}`choice-obstacle-per-stage`). A collision minutes
 # ahead — an obstacle far behind a slow vessel — is left to later steps. At the start of the
-# paper scenario, on the ramp's velocity, the crossing is about 11 s away (lesson 08), so it is
-# not yet armed; the hard forms are always on:
+# paper scenario, on the ramp's velocity, the crossing is about 10 s away (lesson 08; here with
+# the safety radius $r_A + r_o + \rho_o$), so neither obstacle is armed yet; the hard forms are
+# always on:
 
 # %%
 tau = paper.mpc.vo_horizon
