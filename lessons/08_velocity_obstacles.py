@@ -314,7 +314,7 @@ assert 0.0 < slowest["obstacle at (27.0, 27.0)"] < slowest["obstacle at (27.5, 2
 
 fig, ax = plots.new_figure()
 plots.plot_signals(ax, res.t, progress, ylabel="progress along the path [m]")
-ax.set_title("half-plane: a centred obstacle holds the approach back")
+ax.set_title("half-plane: a centred obstacle slows the approach")
 plots.show()
 
 # %% [markdown]

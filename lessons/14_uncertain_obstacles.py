@@ -507,7 +507,7 @@ fig, ax = plots.new_figure()
 t_loop = Ts * np.arange(n_k)
 plots.plot_signals(ax, t_loop, {"x error of the track": err_x, "+3 sigma": 3 * sd_x,
                                 "-3 sigma": -3 * sd_x}, ylabel="[m]")  # fmt: skip
-ax.set_title("tracked moving obstacle: error and its 3-sigma envelope")
+ax.set_title("tracked obstacle: x error and 3 sigma")
 plots.show()
 
 # %% [markdown]
