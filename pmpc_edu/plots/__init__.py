@@ -5,7 +5,8 @@ paper's Figures 4-11 from simulation results; ``course`` draws the lessons' pict
 ``montecarlo`` draws the formulation comparisons; ``animation`` animates the receding horizon;
 ``explore`` draws the pictures behind the lessons' sliders (:mod:`pmpc_edu.widgets`);
 ``tube`` the covariance tube and back-off along the horizon of one step; ``calibration`` the
-conditional violation rate against eps.
+conditional violation rate against eps; ``solver`` the cone program, an interior-point run and
+the multipliers along the horizon (lesson 12).
 """
 
 from .animation import *  # noqa: F403
@@ -20,6 +21,8 @@ from .figures import *  # noqa: F403
 from .figures import __all__ as _figures_all
 from .montecarlo import *  # noqa: F403
 from .montecarlo import __all__ as _montecarlo_all
+from .solver import *  # noqa: F403
+from .solver import __all__ as _solver_all
 from .tube import *  # noqa: F403
 from .tube import __all__ as _tube_all
 
@@ -31,4 +34,5 @@ __all__ = (
     + list(_explore_all)
     + list(_tube_all)
     + list(_calibration_all)
+    + list(_solver_all)
 )
