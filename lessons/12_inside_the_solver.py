@@ -241,8 +241,9 @@ plots.show()
 # whose solutions, as $\sigma\mu \to 0$, trace the *central path* to the optimum. Each
 # iteration takes one **Newton step** on this system — a linear system in
 # $(\Delta x, \Delta z, \Delta s)$ with the *KKT matrix*
-# $\begin{bmatrix} P & A^T \\ A & -W \end{bmatrix}$, $W$ a diagonal scaling from the current
-# $s, z$ — then a **step length** $\alpha \le 0.99$ of the largest step that keeps $s, z$ inside
+# $\begin{bmatrix} P & A^T \\ A & -W \end{bmatrix}$, with $W$ diagonal: $s_i/z_i$ on the
+# inequality rows, zero on the equalities (plus a small regularisation) — then a **step
+# length** $\alpha \le 0.99$ of the largest step that keeps $s, z$ inside
 # their cones. Clarabel uses Mehrotra's predictor-corrector: an affine step ($\sigma = 0$) shows
 # how far the iteration could go; $\sigma$ is chosen from it; the corrected step reuses the same
 # factorisation. $W$ changes at every iteration, so **every iteration factorises the KKT matrix
@@ -250,7 +251,7 @@ plots.show()
 # its data, which makes interior points predictable but hard to warm-start. Clarabel embeds
 # the problem homogeneously (the extra $\tau$, $\kappa$ of the log), so that infeasibility is
 # detected by the same iteration. See Boyd & Vandenberghe (2004), §11.7; Nocedal & Wright
-# (2006), ch. 16.6; Goulart & Chen (2024).
+# (2006), §16.6; Goulart & Chen (2024).
 #
 # **Checking the stopping test by hand.** Clarabel stops when the residuals and the gap fall
 # below $10^{-8}$, each normalised: the primal residual
