@@ -202,9 +202,15 @@ class OSQPPath(QPPath):
 
     Defaults: eps_abs = eps_rel = 1e-5 with solution polishing and max_iter = 40000. Measured on
     the fixture scenarios: OSQP's own 1e-3 leaves plans up to 0.4 N off; with 1e-6 and 10000
-    iterations a quarter of the solves with exact-penalty slacks (half-planes, state rows) end at
-    the iteration limit; with these, all end optimal, polished to within 1e-7 N (median) and
-    5e-5 N (max) of Clarabel's plans.
+    iterations a quarter of the solves with exact-penalty slacks (half-planes, state rows) ended
+    at the iteration limit; with these settings they ended optimal, polished to within 1e-7 N
+    (median) and 5e-5 N (max) of Clarabel's plans - a measurement made before the subproblem
+    moved to deviation coordinates. In deviation coordinates, problems with state rows defeat
+    it: in 4 s closed loops 38 of 40 ``speedbox`` QPs and 30 of 40 ``channel`` QPs end at the
+    iteration limit (``user_limit``; the controller then takes its documented fallback, and
+    ``tests/test_qp_backends.py`` keeps the ``short_channel`` case as an expected failure).
+    The slacks of the soft rows enter the cost only linearly, a direction ADMM converges in
+    slowly. Use Clarabel or PIQP for scenarios with state rows; OSQP suits the paper scenario.
     """
 
     name, module = "osqp", "osqp"
