@@ -134,8 +134,16 @@ class SimResult:
     sigma_x1 : (n, 6) array     predicted sd of the stage-1 state, sqrt(diag Sigma_x[1])
     sigma_u1 : (n, 4) array     predicted sd of the stage-1 thrust, sqrt(diag Sigma_u[1])
     sigma_rows1 : (n, n_s)      predicted sd of each state row at stage 1, sqrt(h' Sigma_x[1] h)
+    obs_has_row, obs_normal, obs_bound, obs_margin, obs_slack, obs_binding,
+    obs_centre, obs_sigma : (n, n_o, N[, 2]) arrays
+                                the obstacle rows of each obstacle at stages 1..N per step
+                                (stage 1: ``[:, :, 0]``)
+                                (:class:`~pmpc_edu.mpc.result.ObstacleRows`: has a row, unit
+                                normal, nominal bound, margin, slack, binding, predicted centre,
+                                predicted sd); ``meta["obstacle_rows"]`` is their kind
 
-    The last five are None for results saved before they were recorded.
+    The stage-1 arrays are None for results saved before they were recorded (the obstacle
+    ones also without obstacles).
     """
 
     t: np.ndarray
@@ -160,10 +168,22 @@ class SimResult:
     sigma_x1: np.ndarray | None = None
     sigma_u1: np.ndarray | None = None
     sigma_rows1: np.ndarray | None = None
+    obs_has_row: np.ndarray | None = None
+    obs_normal: np.ndarray | None = None
+    obs_bound: np.ndarray | None = None
+    obs_margin: np.ndarray | None = None
+    obs_slack: np.ndarray | None = None
+    obs_binding: np.ndarray | None = None
+    obs_centre: np.ndarray | None = None
+    obs_sigma: np.ndarray | None = None
 
     _ARRAYS = ("t", "x", "y", "x_hat", "P_hat_diag", "d_hat", "d", "F", "ref", "margins_u",
                "margins_x", "solve_time", "wall_time", "iterations", "fallback")
     _STAGE1 = ("X1", "U1", "sigma_x1", "sigma_u1", "sigma_rows1")
+    #: The obstacle rows at stages 1..N (:class:`~pmpc_edu.mpc.result.ObstacleRows`), by field.
+    _OBSTACLE_ROWS = {"obs_has_row": "has_row", "obs_normal": "normal", "obs_bound": "bound",
+                  "obs_margin": "margin", "obs_slack": "slack", "obs_binding": "binding",
+                  "obs_centre": "centre", "obs_sigma": "sigma"}
 
     @property
     def label(self) -> str:
@@ -194,7 +214,8 @@ class SimResult:
             with Outputs() as out:
                 return self.save(path, outputs=out)
         with outputs.path(npz).open("wb") as fh:
-            np.savez_compressed(fh, **{k: getattr(self, k) for k in self._ARRAYS + self._STAGE1
+            keys = self._ARRAYS + self._STAGE1 + tuple(self._OBSTACLE_ROWS)
+            np.savez_compressed(fh, **{k: getattr(self, k) for k in keys
                                        if getattr(self, k) is not None})
         meta = {"meta": self.meta, "status": list(self.status)}
         outputs.path(js).write_text(json.dumps(meta, indent=1, default=_jsonable))
@@ -212,7 +233,7 @@ class SimResult:
             length is not the number of steps.
         """
         npz, js = cls.paths(path)
-        arrays = _read_arrays(npz, cls._ARRAYS, optional=cls._STAGE1)
+        arrays = _read_arrays(npz, cls._ARRAYS, optional=cls._STAGE1 + tuple(cls._OBSTACLE_ROWS))
         try:
             extra = json.loads(js.read_text())
         except OSError as exc:
@@ -223,6 +244,7 @@ class SimResult:
             raise ValueError(f"{js}: expected an object with keys 'meta' and 'status'")
         status, meta = extra["status"], extra["meta"]
         n = _check_arrays(npz, arrays)
+        _check_obstacle_rows(npz, arrays, n, tuple(cls._OBSTACLE_ROWS))
         if not isinstance(meta, dict):
             raise ValueError(f"{js}: 'meta' must be an object")
         if not isinstance(status, list) or not all(isinstance(s, str) for s in status):
@@ -283,6 +305,32 @@ def _check_arrays(npz: Path, arrays: dict) -> int:
         if kinds == "f" and not np.all(np.isfinite(arr)):
             raise ValueError(f"{npz}: array {key!r} holds non-finite numbers")
     return sizes["n"]
+
+
+def _check_obstacle_rows(npz: Path, arrays: dict, n: int, keys) -> None:
+    """The obstacle-row arrays: all or none, shapes (n, n_o, N) / (n, n_o, N, 2) with one
+    n_o and N, bool flags, finite floats."""
+    present = [k for k in keys if k in arrays]
+    if not present:
+        return
+    missing = [k for k in keys if k not in arrays]
+    if missing:
+        raise ValueError(f"{npz}: has {present[0]!r} but not {missing[0]!r} (the stage-1 "
+                         "obstacle arrays come together)")
+    first = arrays[keys[0]]
+    n_o, N = first.shape[1:] if first.ndim == 3 else (None, None)
+    for k in keys:
+        arr = arrays[k]
+        want = (n, n_o, N, 2) if k in ("obs_normal", "obs_centre") else (n, n_o, N)
+        if n_o is None or arr.shape != want:
+            raise ValueError(f"{npz}: array {k!r} must have shape (n, n_o, N"
+                             f"{', 2' if len(want) == 4 else ''}) with n = {n} steps, got "
+                             f"{arr.shape}")
+        if k in ("obs_has_row", "obs_binding"):
+            if arr.dtype.kind != "b":
+                raise ValueError(f"{npz}: array {k!r} has dtype {arr.dtype}, expected bool")
+        elif arr.dtype.kind not in "fiu" or not np.all(np.isfinite(arr)):
+            raise ValueError(f"{npz}: array {k!r} must hold finite floats")
 
 
 def _jsonable(obj):
@@ -374,6 +422,12 @@ def simulate(scenario, controller: SQPController, seed=0, *, T_sim: float | None
     stage1 = {"X1": np.zeros((n, NX)), "U1": np.zeros((n, NF)), "sigma_x1": np.zeros((n, NX)),
               "sigma_u1": np.zeros((n, NF)), "sigma_rows1": np.zeros((n, n_s))}
     H_rows = np.array([r.h for r in scenario.state_constraints]).reshape(n_s, NX)
+    n_o = len(scenario.obstacles)
+    N = scenario.mpc.N
+    obs1 = ({k: np.zeros((n, n_o, N, 2) if k in ("obs_normal", "obs_centre") else (n, n_o, N),
+                         bool if k in ("obs_has_row", "obs_binding") else float)
+             for k in SimResult._OBSTACLE_ROWS} if n_o else {})
+    row_kind = None
     solve_time, wall_time = np.zeros(n), np.zeros(n)
     iterations, fallback, status = np.zeros(n, int), np.zeros(n, bool), []
     x[0] = scenario.x0
@@ -415,6 +469,11 @@ def simulate(scenario, controller: SQPController, seed=0, *, T_sim: float | None
             if n_s:
                 margins_x[k] = res.margins_x[0]
             _record_stage1(stage1, k, res, H_rows)
+            rows = res.obstacle_rows
+            if obs1 and rows is not None and rows.has_row.shape == (n_o, N):
+                row_kind = rows.kind
+                for key, attr in SimResult._OBSTACLE_ROWS.items():
+                    obs1[key][k] = getattr(rows, attr)
             solve_time[k], wall_time[k] = res.solve_time, res.wall_time
             iterations[k], fallback[k] = res.iterations, res.fallback
             status.append(res.status)
@@ -426,6 +485,7 @@ def simulate(scenario, controller: SQPController, seed=0, *, T_sim: float | None
         margins_x, solve_time, wall_time = margins_x[:n], solve_time[:n], wall_time[:n]
         iterations, fallback = iterations[:n], fallback[:n]
         stage1 = {key: val[:n] for key, val in stage1.items()}
+        obs1 = {key: val[:n] for key, val in obs1.items()}
     y[n] = x[n] + v[n]
     t_grid = Ts * np.arange(n + 1)
     meta = {
@@ -441,6 +501,7 @@ def simulate(scenario, controller: SQPController, seed=0, *, T_sim: float | None
         "config": scenario.to_dict(),
         "T_sim": T_sim,
         "obstacle_tracking": tracker is not None,
+        "obstacle_rows": row_kind,
         "package_versions": package_versions(),
         "wall_time_s": time.perf_counter() - t0,
     }
@@ -451,7 +512,7 @@ def simulate(scenario, controller: SQPController, seed=0, *, T_sim: float | None
         d_hat=rec["d_hat"], d=d, F=rec["F"], ref=np.asarray(scenario.reference(t_grid)),
         margins_u=rec["margins_u"], margins_x=margins_x, solve_time=solve_time,
         wall_time=wall_time, iterations=iterations, fallback=fallback, status=status, meta=meta,
-        **stage1,
+        **stage1, **obs1,
     )
 
 

@@ -6,7 +6,57 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["StepResult"]
+__all__ = ["StepResult", "ObstacleRows"]
+
+
+@dataclass(frozen=True)
+class ObstacleRows:
+    r"""The obstacle rows of each obstacle at stages 1..N of one step, as the accepted
+    subproblem imposed them (:eq:`eq-obstacle-halfplane`, :eq:`eq-obstacle-chance`,
+    :eq:`eq-vo-cone`).
+
+    ``kind`` says what the rows are: ``"position"`` (``halfplane``, ``chance``:
+    :math:`n^Tp_1 \ge b + m`, :math:`b = R_o + n^T\hat c_1` the nominal bound tangent to the
+    safety disc about the predicted centre :math:`\hat c_1`, m the chance margin, 0 for
+    ``halfplane``), ``"velocity"`` (``vo_cone``: the linearised edge of the cone,
+    :math:`a^T(\psi_1, u_1, v_1) \ge b`, ``normal`` the edge normal m of
+    :math:`m^T(v_A - v_o) \ge 0`, no margin) or ``"none"`` (the penalty forms have no row).
+
+    Attributes (arrays over the obstacles and stages 1..N, (n_o, N); stage 1 is ``[:, 0]``)
+    ----------
+    kind : str
+    has_row : (n_o, N) bool array
+        The obstacle has a (non-released) row at that stage.
+    normal : (n_o, N, 2) array
+        Unit normal n of the row (zeros without a row).
+    bound : (n_o, N) array
+        Nominal bound b (without the margin).
+    margin : (n_o, N) array
+        Back-off m of the row (``chance``: :math:`\kappa\sqrt{n^T(\Sigma_{x,1} +
+        \Sigma_{o,1})n}`).
+    slack : (n_o, N) array
+        Left-hand side at the plan's mean minus the tightened bound b + m (>= 0 when the
+        plan meets the row; the plan is the nonlinear rollout of the accepted thrusts).
+    binding : (n_o, N) bool array
+        ``|slack| <= tol``, the rule of the state rows (:func:`pmpc_edu.metrics.stage1_records`,
+        ``metrics.BINDING_TOL``); always False for a fallback plan (no subproblem imposed it).
+    centre : (n_o, N, 2) array
+        Predicted obstacle centre at each stage that the row was built about.
+    sigma : (n_o, N) array
+        Predicted sd of the row's left-hand side at each stage i (position rows:
+        :math:`\sqrt{n^T(\Sigma_{x,i} + \Sigma_{o,i})n}`, the vessel's and the obstacle's
+        position covariances; velocity rows: :math:`\sqrt{a^T\Sigma a}` over (psi, u, v)).
+    """
+
+    kind: str
+    has_row: np.ndarray
+    normal: np.ndarray
+    bound: np.ndarray
+    margin: np.ndarray
+    slack: np.ndarray
+    binding: np.ndarray
+    centre: np.ndarray
+    sigma: np.ndarray
 
 
 @dataclass
@@ -71,6 +121,8 @@ class StepResult:
     kkt_residual : float
         Relative KKT residual of the last stationarity test (nan when none was made: a single
         iteration, or no accepted step below ``tol``).
+    obstacle_rows : ObstacleRows or None
+        The obstacle rows of the accepted subproblem (None without obstacles).
     """
 
     F: np.ndarray
@@ -96,3 +148,4 @@ class StepResult:
     terminal_slack: float = 0.0
     tightening_infeasible: bool = False
     kkt_residual: float = float("nan")
+    obstacle_rows: ObstacleRows | None = None
