@@ -20,6 +20,12 @@ and :func:`ratio_interval` gives the between-runs interval of the pooled conditi
 unconditional per-step rate is a "closed-loop frequency", diluted by the steps where the row does
 not bind, and is not compared with eps. :func:`block_bootstrap_interval` is the alternative for
 one long run.
+
+The obstacle rows have the same statistic (:ref:`choice-violation-statistic`,
+:func:`obstacle_stage1_records`): for the ``chance`` form, eps bounds the probability that the
+realised next position lies beyond the stage-1 row, about the obstacle's *true* position, given
+that the plan puts its stage-1 mean on the tightened row; the intrusion into the safety disc
+(a subset of that event) is reported beside it.
 """
 
 from __future__ import annotations
@@ -51,6 +57,8 @@ __all__ = [
     "ratio_interval",
     "block_bootstrap_interval",
     "conditional_rate",
+    "obstacle_stage1_records",
+    "obstacle_stage1_counts",
     "BINDING_TOL",
     "BURN_IN",
 ]
@@ -424,3 +432,106 @@ def conditional_rate(k, n, level: float = 0.95) -> dict:
     return {"rate": float(k.sum() / total) if total else None, "n": int(total),
             "ci95": [None if np.isnan(lo) else lo, None if np.isnan(hi) else hi],
             "method": method}
+
+
+def obstacle_stage1_records(result, scenario, tol: float = BINDING_TOL) -> dict:
+    r"""Per step and obstacle, the stage-1 obstacle row the plan imposed and what happened
+    (:ref:`choice-violation-statistic`, :eq:`eq-obstacle-chance`, :eq:`eq-obstacle-violation`).
+
+    Needs a result with the obstacle rows recorded (``obs_*``, ``X1``; :func:`simulate`
+    records them). For a step k and an obstacle with a *position* row (``halfplane``,
+    ``chance``) — unit normal n, predicted stage-1 centre :math:`\hat c_1`, margin m,
+    predicted sd :math:`\sigma_1` of :math:`n^T(p_1 - c_1)` — with :math:`p_{k+1}` the
+    realised (true) position, :math:`c_{k+1}` the obstacle's *true* position at
+    :math:`t_{k+1}` and :math:`R_o = r_A + r_o + \rho_o`:
+
+    * ``slack`` = :math:`n^T\bar p_1 - (R_o + n^T\hat c_1 + m)`, ``binding`` =
+      :math:`|slack| \le` ``tol`` (the rule of :func:`stage1_records`), ``infeasible`` =
+      :math:`slack < -` ``tol``;
+    * ``row_violated`` = :math:`n^T(p_{k+1} - c_{k+1}) < R_o`: beyond the linearised row
+      (tangent to the safety disc, nominal, about the true centre) — the event whose
+      probability the chance constraint bounds by eps at a binding plan;
+    * ``intrusion`` = :math:`\|p_{k+1} - c_{k+1}\| < R_o`: inside the safety disc (a subset
+      of ``row_violated``: the half-plane lies outside the disc);
+    * ``z`` = :math:`(n^T(p_{k+1} - c_{k+1}) - n^T(\bar p_1 - \hat c_1))/\sigma_1`, the
+      one-step error of the relative position along n in predicted sds (vessel and obstacle);
+    * ``p_model`` = :math:`\Phi((R_o - n^T(\bar p_1 - \hat c_1))/\sigma_1)`, the Gaussian
+      model's probability of ``row_violated``.
+
+    ``trial`` marks the (step, obstacle) pairs with a position row. For ``vo_cone`` (a
+    velocity row) only ``trial`` and ``binding`` are filled (no eps to compare with); for the
+    penalty forms there are no trials. Returns (n, n_o) arrays plus ``t`` (n,), ``names``
+    (n_o,) and ``kind``.
+    """
+    if getattr(result, "obs_has_row", None) is None or getattr(result, "X1", None) is None:
+        raise ValueError("result must carry the obstacle rows (obs_has_row, ..., X1): simulate "
+                         "records them for a scenario with obstacles; results saved by older "
+                         "versions do not")
+    tol = float(tol)
+    if not np.isfinite(tol) or tol <= 0:
+        raise ValueError(f"tol must be a finite number > 0, got {tol!r}")
+    kind = result.meta.get("obstacle_rows") or "none"
+    obstacles = scenario.obstacles
+    n, n_o = result.obs_has_row.shape[:2]
+    if n_o != len(obstacles):
+        raise ValueError(f"result has rows for {n_o} obstacles, the scenario has "
+                         f"{len(obstacles)}")
+    has = result.obs_has_row[:, :, 0] & (kind != "none")
+    slack = result.obs_slack[:, :, 0]
+    out = {"t": result.t[:n], "names": [ob.name for ob in obstacles], "kind": kind,
+           "trial": has, "slack": slack, "binding": has & (np.abs(slack) <= tol),
+           "infeasible": has & (slack < -tol)}
+    nan = np.full((n, n_o), np.nan)
+    false = np.zeros((n, n_o), bool)
+    out.update(row_violated=false, intrusion=false, z=nan, p_model=nan)
+    if kind != "position":
+        return out
+    nrm = result.obs_normal[:, :, 0]
+    c_hat = result.obs_centre[:, :, 0]
+    sig = result.obs_sigma[:, :, 0]
+    c_true = np.stack([ob.position_at(result.t[1:n + 1]) for ob in obstacles], axis=1)
+    R_o = np.array([obs.safety_radius(ob, scenario.usv.r_A) for ob in obstacles])[None, :]
+    rel = result.x[1:n + 1, None, :2] - c_true
+    real = np.sum(nrm * rel, axis=2)
+    plan = np.sum(nrm * (result.X1[:n, None, :2] - c_hat), axis=2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.where(has & (sig > 0), (real - plan) / sig, np.nan)
+        p_model = np.where(has & (sig > 0), stats.norm.cdf((R_o - plan) / sig),
+                           np.where(has, (plan < R_o).astype(float), np.nan))
+    out.update(row_violated=has & (real < R_o),
+               intrusion=has & (np.linalg.norm(rel, axis=2) < R_o), z=z, p_model=p_model)
+    return out
+
+
+def obstacle_stage1_counts(result, scenario, burn_in: float = 0.0,
+                           tol: float = BINDING_TOL) -> dict:
+    """Summable per-run counts of :func:`obstacle_stage1_records`, pooled over the obstacles,
+    from ``burn_in`` [s] on (default 0: the battery's encounters happen in the first seconds),
+    with the steps before reported apart (``startup``).
+
+    ``trials`` (step-obstacle pairs with a row), ``binding``, ``infeasible``,
+    ``row_violations`` / ``intrusions`` (all trials), ``binding_row_violations`` /
+    ``binding_intrusions`` (binding trials), ``predicted`` (the Gaussian model's expected
+    ``row_violations``), ``z_n, z_sum, z_sumsq``, plus ``kind``, ``burn_in_s`` and
+    ``binding_tol``.
+    """
+    burn_in = float(burn_in)
+    if not np.isfinite(burn_in) or burn_in < 0:
+        raise ValueError(f"burn_in must be a finite number >= 0 [s], got {burn_in!r}")
+    rec = obstacle_stage1_records(result, scenario, tol)
+    late = (rec["t"] >= burn_in - 1e-9)[:, None] & rec["trial"]
+    early = (rec["t"] < burn_in - 1e-9)[:, None] & rec["trial"]
+    b = rec["binding"] & late
+    z = rec["z"][late]
+    z = z[np.isfinite(z)]
+    return {"kind": rec["kind"], "trials": int(late.sum()), "binding": int(b.sum()),
+            "infeasible": int((rec["infeasible"] & late).sum()),
+            "row_violations": int((rec["row_violated"] & late).sum()),
+            "intrusions": int((rec["intrusion"] & late).sum()),
+            "binding_row_violations": int((rec["row_violated"] & b).sum()),
+            "binding_intrusions": int((rec["intrusion"] & b).sum()),
+            "predicted": float(np.nansum(np.where(late, rec["p_model"], np.nan))),
+            "z_n": int(z.size), "z_sum": float(z.sum()), "z_sumsq": float((z**2).sum()),
+            "startup": {"trials": int(early.sum()),
+                        "row_violations": int((rec["row_violated"] & early).sum())},
+            "burn_in_s": burn_in, "binding_tol": float(tol)}

@@ -50,7 +50,7 @@ from .validation import LIMITS, check_limited, check_positive, check_seed, limit
 __all__ = [
     "RANDOMISE_RANGES", "make_combinations", "run_seed", "randomise_scenario",
     "replay", "run_montecarlo", "rate_summary", "pool_family", "table", "add_parser", "run_cli",
-    "conditional_family", "conditional_table",
+    "conditional_family", "conditional_table", "obstacle_conditional_family",
 ]
 
 #: Per-run randomisation of ``--randomise`` (uniform draws; obstacles around the scenario's).
@@ -151,6 +151,10 @@ def _run_row(result, scenario, run_index: int) -> dict:
         sep = np.stack([obs.separation(result.x[1:, :2], ob, result.t[1:], scenario.usv.r_A)
                         for ob in scenario.obstacles], axis=1)
         row["obstacle"] = _counts(sep < 0.0, [ob.name for ob in scenario.obstacles])
+        clear = metrics.substep_separation(result, scenario)
+        row["min_clearance"] = {k: float(np.min(v)) for k, v in clear.items()}
+        if getattr(result, "obs_has_row", None) is not None:
+            row["obstacle_stage1"] = metrics.obstacle_stage1_counts(result, scenario)
     return row
 
 
@@ -315,6 +319,13 @@ def _between_runs(rates) -> dict:
     return {"mean": m, "std": sd, "ci95_t": [m - half, m + half]}
 
 
+def _zscore(z_n, z_sum, z_sq) -> dict:
+    """Mean and (unbiased) sd of pooled z-scores from their count, sum and sum of squares."""
+    z_mean = z_sum / z_n if z_n else None
+    z_sd = float(np.sqrt(max(z_sq / z_n - z_mean**2, 0.0) * z_n / (z_n - 1))) if z_n > 1 else None
+    return {"mean": z_mean, "sd": z_sd, "n": int(z_n)}
+
+
 def conditional_family(rows: list) -> dict:
     """The headline of the state rows (:ref:`choice-violation-statistic`) from the per-run
     ``stage1`` counts (:func:`pmpc_edu.metrics.stage1_counts`).
@@ -345,9 +356,7 @@ def conditional_family(rows: list) -> dict:
 
     names = list(dict.fromkeys(n for s in runs for n in s["rows"]))
     trials = arr("trials")
-    z_n, z_sum, z_sq = arr("z_n").sum(), arr("z_sum").sum(), arr("z_sumsq").sum()
-    z_mean = z_sum / z_n if z_n else None
-    z_sd = float(np.sqrt(max(z_sq / z_n - z_mean**2, 0.0) * z_n / (z_n - 1))) if z_n > 1 else None
+    zscore = _zscore(arr("z_n").sum(), arr("z_sum").sum(), arr("z_sumsq").sum())
     freq = metrics.conditional_rate(arr("violations"), trials)
     freq["method"] = "unconditional per (step, row) after the burn-in; " + freq["method"]
     return {
@@ -356,7 +365,7 @@ def conditional_family(rows: list) -> dict:
         "binding_share": float(arr("binding").sum() / trials.sum()) if trials.sum() else None,
         "infeasible_share": (float(arr("infeasible").sum() / trials.sum())
                              if trials.sum() else None),
-        "zscore": {"mean": z_mean, "sd": z_sd, "n": int(z_n)},
+        "zscore": zscore,
         "observed_vs_predicted": {"observed": int(arr("violations").sum()),
                                   "predicted": float(arr("predicted").sum()),
                                   "model": "Gaussian, stage-1 mean and sd of each plan"},
@@ -366,6 +375,73 @@ def conditional_family(rows: list) -> dict:
                     "violations": int(sum(s["startup"]["violations"] for s in runs))},
         "binding_tol": runs[0]["binding_tol"],
     }
+
+
+def obstacle_conditional_family(rows: list, rho=None) -> dict:
+    """The headline of the obstacle rows (:ref:`choice-violation-statistic`) from the per-run
+    ``obstacle_stage1`` counts (:func:`pmpc_edu.metrics.obstacle_stage1_counts`) and
+    ``min_clearance``.
+
+    * ``conditional``: rate of a realised next position beyond the stage-1 row (about the
+      obstacle's true position) among the trials whose stage-1 row binds, with its n and a
+      between-runs interval — the number to set against eps (``chance`` form);
+      ``conditional_disc``: the same for an intrusion into the safety disc (<= it);
+    * ``binding_share``, ``infeasible_share``: binding / infeasible trials over all trials;
+    * ``zscore``: one-step errors of the relative position along the normal in predicted sds
+      (vessel plus obstacle covariance; about 0 and 1 when consistent);
+    * ``observed_vs_predicted``: row violations over all trials and the Gaussian model's count;
+    * ``closed_loop_frequency`` (row) and ``closed_loop_disc``: unconditional per-trial rates
+      (not compared with eps);
+    * ``collision_runs`` / ``intrusion_runs``: runs whose clearance falls below 0 / below rho
+      (``rho`` {name: rho}) at some plant sub-step, Clopper-Pearson over runs (runs are
+      independent).
+
+    Returns ``{}`` when no run has the counts.
+    """
+    runs = [r["obstacle_stage1"] for r in rows if "obstacle_stage1" in r]
+    out = {}
+    clear = [r["min_clearance"] for r in rows if "min_clearance" in r]
+    if clear:
+        col = sum(min(c.values()) < 0.0 for c in clear)
+        out["collision_runs"] = rate_summary(col, len(clear))
+        if rho is not None:
+            intr = sum(any(v < rho[k] for k, v in c.items()) for c in clear)
+            out["intrusion_runs"] = rate_summary(intr, len(clear))
+        out["min_clearance"] = {"min": float(min(min(c.values()) for c in clear)),
+                                "max": float(max(min(c.values()) for c in clear))}
+    if not runs:
+        return out
+
+    def arr(key):
+        return np.array([s[key] for s in runs], float)
+
+    trials = arr("trials")
+    zscore = _zscore(arr("z_n").sum(), arr("z_sum").sum(), arr("z_sumsq").sum())
+
+    def share(key):
+        return float(arr(key).sum() / trials.sum()) if trials.sum() else None
+
+    freq = metrics.conditional_rate(arr("row_violations"), trials)
+    freq["method"] = "unconditional per (step, obstacle) trial; " + freq["method"]
+    disc = metrics.conditional_rate(arr("intrusions"), trials)
+    disc["method"] = "unconditional per (step, obstacle) trial; " + disc["method"]
+    out.update({
+        "kind": runs[0]["kind"],
+        "conditional": metrics.conditional_rate(arr("binding_row_violations"), arr("binding")),
+        "conditional_disc": metrics.conditional_rate(arr("binding_intrusions"),
+                                                     arr("binding")),
+        "binding_share": share("binding"), "infeasible_share": share("infeasible"),
+        "zscore": zscore,
+        "observed_vs_predicted": {"observed": int(arr("row_violations").sum()),
+                                  "predicted": float(arr("predicted").sum()),
+                                  "model": "Gaussian, stage-1 mean and sd of each plan"},
+        "closed_loop_frequency": freq, "closed_loop_disc": disc,
+        "startup": {"burn_in_s": runs[0]["burn_in_s"],
+                    "trials": int(sum(s["startup"]["trials"] for s in runs)),
+                    "row_violations": int(sum(s["startup"]["row_violations"] for s in runs))},
+        "binding_tol": runs[0]["binding_tol"],
+    })
+    return out
 
 
 def conditional_table(mc: dict) -> str:
@@ -410,8 +486,9 @@ def _mean(values):
     return float(np.mean(v)) if v else None
 
 
-def _summarise(combo, runs, outcomes, has_rows, has_obstacles) -> dict:
-    """One entry of ``combinations`` from the ``runs`` outcomes of ``combo``."""
+def _summarise(combo, runs, outcomes, has_rows, has_obstacles, rho=None) -> dict:
+    """One entry of ``combinations`` from the ``runs`` outcomes of ``combo`` (``rho``: the
+    obstacles' safety margins by name)."""
     rows = [r for r, _ in outcomes if "error" not in r]
     failures = [r for r, _ in outcomes if "error" in r]
     inp = rate_summary(sum(r["input"]["violations"] for r in rows),
@@ -425,6 +502,7 @@ def _summarise(combo, runs, outcomes, has_rows, has_obstacles) -> dict:
         violation["state"].update(conditional_family(rows))
     if has_obstacles:
         violation["obstacle"] = pool_family([r["obstacle"] for r in rows], combo.eps, idx)
+        violation["obstacle"].update(obstacle_conditional_family(rows, rho))
     times = np.concatenate([np.asarray(t, float) for _, t in outcomes] + [np.zeros(0)])
     return {
         **combo.to_dict(), "runs": runs, "completed": len(rows),
@@ -496,7 +574,8 @@ def run_montecarlo(scenario, combinations, runs: int, *, seed: int = 0, jobs: in
              for i in range(runs)]
     outcomes, reused = _execute(tasks, backend, workers, scheduler, progress, stream)
     flags = bool(scenario.state_constraints), bool(scenario.obstacles)
-    out = [_summarise(c, int(runs), outcomes[j * runs:(j + 1) * runs], *flags)
+    rho = {ob.name: ob.rho for ob in scenario.obstacles}
+    out = [_summarise(c, int(runs), outcomes[j * runs:(j + 1) * runs], *flags, rho)
            for j, c in enumerate(combinations)]
     meta = {"seed": int(seed), "scenario": scenario.name, "scenario_sha256": scenario.sha256,
             "runs": int(runs), "jobs": int(jobs), "T_sim": float(T_sim),
