@@ -266,7 +266,8 @@ def monte_carlo_markdown(rows) -> str:
         "`vo_cone` aim at the disc's edge itself, so the measurement noise can put them inside "
         "it; the soft `penalty` passes inside the disc by design. A run is one trial (the "
         "per-run rate is not the per-stage probability eps bounds and is not compared with "
-        "it).",
+        "it). Three encounters, more runs and the stage-1 obstacle-row statistic that is set "
+        "against eps: docs/montecarlo.md, \"Obstacles\".",
         "",
     ]
     for r in rows:

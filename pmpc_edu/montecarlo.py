@@ -12,7 +12,10 @@ measured as :ref:`choice-violation` defines them:
   at stage 1, whatever kappa (``none`` has trials too); an event is the realised
   :math:`x_{k+1}` outside the *nominal* bound (:func:`pmpc_edu.metrics.state_violations`);
 * ``obstacle`` (scenarios with obstacles) - trials are steps x obstacles, an event is a realised
-  separation :math:`< 0` at :math:`x_{k+1}`.
+  separation :math:`< 0` at :math:`x_{k+1}`; beside it the stage-1 obstacle-row statistic of
+  :func:`obstacle_conditional_family` (the rate beyond the row given that it binds, the number
+  set against eps for ``chance``, :eq:`eq-obstacle-violation`), and the runs with a collision
+  or an intrusion into the safety disc at some plant sub-step.
 
 Each family is pooled over rows and runs, with per-row results (``rows``), "any row in a step"
 (``any_row``) and per-run rates (``per_run``), each with a 95 % Clopper-Pearson interval next to
