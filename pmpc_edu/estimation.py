@@ -689,7 +689,11 @@ class JointEKF:
     R_v : (m, m) array
         Measurement-noise covariance.
     q_d : float
-        Random-walk variance of the disturbance mean per step [N^2] (>= 0).
+        Random-walk variance of the disturbance mean per step [N^2] (>= 0). 0, the default, is
+        the plant's model (a constant mean, :ref:`choice-noise`), and only then is ``P`` the
+        covariance of the error the plant realises: with q_d > 0 on a constant mean it is the
+        error covariance of the filter's own model, larger (on ``speedbox``, q_d = 1e-4 made
+        the one-step velocity variance 8-10 % too large; :ref:`choice-consistent-covariance`).
     P_d0 : float
         Initial variance of each coordinate of c [N^2] (> 0): how little is known of the current
         before the first measurement (:math:`\hat d_0 = 0`).
@@ -705,7 +709,7 @@ class JointEKF:
         Basis of row(T), :math:`\hat d = U\hat c`.
     """
 
-    def __init__(self, p: USVParams, Ts: float, W_d, R_v, q_d: float = 1e-4,
+    def __init__(self, p: USVParams, Ts: float, W_d, R_v, q_d: float = 0.0,
                  P_d0: float = 100.0, H=None, q_floor: float = 1e-6):
         self.p = _check_params(p)
         self.Ts = check_positive("Ts", Ts)

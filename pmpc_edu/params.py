@@ -127,7 +127,9 @@ class EstimatorParams:
         (:class:`pmpc_edu.estimation.JointEKF`), whose joint covariance the controller
         propagates with the estimator in the loop (:ref:`choice-consistent-covariance`).
     q_d : float
-        ``"joint"``: random-walk variance of the disturbance mean per step [N^2] (>= 0).
+        ``"joint"``: random-walk variance of the disturbance mean per step [N^2] (>= 0); 0
+        (default) models the mean as constant, as the plant has it (:ref:`choice-noise`), so the
+        filter's covariance is that of the error realised (:ref:`choice-consistent-covariance`).
     P_d0 : float
         ``"joint"``: initial variance of the disturbance estimate [N^2] (> 0).
     """
@@ -135,7 +137,7 @@ class EstimatorParams:
     tau_dob: float = 0.5
     q_floor: float = 1e-6
     model: str = "dob"
-    q_d: float = 1e-4
+    q_d: float = 0.0
     P_d0: float = 100.0
 
     def __post_init__(self):

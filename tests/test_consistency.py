@@ -146,3 +146,85 @@ def test_speedbox_rows_and_provenance():
         src, note = sc.provenance[key]
         assert src == "placeholder" and note
     assert "speed_limits.surge_max" in scenarios.table(sc)
+
+
+def _filter_on_plant(sc, seed, n_steps, q_d=None):
+    """The scenario's joint filter on the plant alone (constant thrust, ~1.2 m/s surge, a little
+    sway): per step after the first, the stage-1 rows' predicted variance from the filter's
+    covariance, the same from the covariance of the error the plant realises with the filter's
+    gains (Joseph form, the plant's noise: a constant mean, no floor), and the realised
+    one-step row error."""
+    from pmpc_edu.discretize import rk4_linearise, rk4_step
+    from pmpc_edu.estimation import joint_predict
+
+    p, Ts, nz, est = sc.usv, sc.mpc.Ts, sc.noise, sc.estimator
+    q_d = est.q_d if q_d is None else q_d
+    W, d_mean, R_v = np.asarray(nz.W_d), np.asarray(nz.d_mean), np.asarray(nz.R_v)
+    H = np.array([r.h for r in sc.state_constraints])
+    F = -d_mean + np.array([6.0, 6.0, 1.0, 1.0])
+    rng = np.random.default_rng(seed)
+    d = rng.multivariate_normal(d_mean, W, size=n_steps)
+    v = rng.multivariate_normal(np.zeros(6), R_v, size=n_steps + 1)
+    f = JointEKF(p, Ts, W, R_v, q_d=q_d, P_d0=est.P_d0, q_floor=est.q_floor)
+    x = np.array([0.0, 0.0, 0.0, 1.2, -0.05, 0.0])
+    f.step(x + v[0])
+    U = f.U
+    H_f = np.hstack([np.eye(6), np.zeros((6, U.shape[1]))])
+    P_act = f.P.copy()  # the start is the filter's prior (x from y, c ~ (0, P_d0 I))
+    out = {"filter": [], "actual": [], "err": []}
+    for k in range(n_steps):
+        X1, A, B = rk4_linearise(f.x_hat, F + f.d_hat, p, Ts)
+        AB = np.hstack([A, B @ U])
+        BWB = B @ W @ B.T
+        S_f = AB @ f.P @ AB.T + BWB + est.q_floor * np.eye(6)
+        S_a = AB @ P_act @ AB.T + BWB
+        x = rk4_step(x, F, d[k], p, Ts, substeps=sc.plant_substeps)
+        out["filter"].append(np.einsum("ri,ij,rj->r", H, S_f, H))
+        out["actual"].append(np.einsum("ri,ij,rj->r", H, S_a, H))
+        out["err"].append(H @ (x - X1))
+        _, _, P_pred = joint_predict(f.x_hat, f.c_hat, f.P, F, U, p, Ts, W, q_d, est.q_floor)
+        G = np.linalg.solve(H_f @ P_pred @ H_f.T + R_v, H_f @ P_pred).T  # the filter's gain
+        Phi = np.eye(len(P_act))
+        Phi[:6, :6], Phi[:6, 6:] = A, B @ U
+        Q_act = np.zeros_like(Phi)
+        Q_act[:6, :6] = BWB
+        I_GH = np.eye(len(P_act)) - G @ H_f
+        P_act = I_GH @ (Phi @ P_act @ Phi.T + Q_act) @ I_GH.T + G @ R_v @ G.T
+        f.step(x + v[k + 1], F)
+    return {key: np.array(val) for key, val in out.items()}
+
+
+@pytest.mark.parametrize("q_d, consistent", [(None, True), (1e-4, False)])
+def test_joint_filter_covariance_is_the_error_covariance_the_plant_realises(q_d, consistent):
+    """The covariance the stage-1 rows are tightened with, [A B] P [A B]' + B W B', from the
+    filter's P and from the covariance of the error the filter realises on the plant (its own
+    gains, the plant's noise) agree after the start-up. A random walk on the current's mean,
+    which the plant holds constant, makes the filter's covariance too large (0.90-0.92 in
+    variance: the Gaussian tightening conservative by ~5 % in sd)."""
+    sc = scenarios.load("speedbox")
+    r = _filter_on_plant(sc, seed=0, n_steps=150, q_d=q_d)
+    late = slice(int(BURN_IN / sc.mpc.Ts), None)
+    ratio = r["actual"][late].mean(axis=0) / r["filter"][late].mean(axis=0)
+    if consistent:
+        assert sc.estimator.q_d == 0.0
+        assert np.all(np.abs(ratio - 1.0) < 0.01), ratio
+    else:
+        assert np.all(ratio < 0.93), ratio
+
+
+@pytest.mark.slow
+def test_joint_filter_one_step_row_errors_have_the_predicted_variance():
+    """Monte Carlo of the same: over 100 seeded runs of the plant with the scenario's filter,
+    the realised one-step surge and sway errors after 6 s have the variance the filter's
+    covariance predicts, within 5 % (measured 1.014 and 0.966; the sampling error of these
+    ratios is about 3 %, their serial correlation included). With q_d = 1e-4 on the same
+    noise: 0.938 and 0.870."""
+    sc = scenarios.load("speedbox")
+    late = slice(int(BURN_IN / sc.mpc.Ts), None)
+    err2, pred = [], []
+    for seed in range(100):
+        r = _filter_on_plant(sc, seed=seed, n_steps=150)
+        err2.append(r["err"][late] ** 2)
+        pred.append(r["filter"][late])
+    ratio = np.concatenate(err2).mean(axis=0) / np.concatenate(pred).mean(axis=0)
+    assert np.all(np.abs(ratio[:2] - 1.0) < 0.05), ratio
