@@ -196,10 +196,11 @@ print(f"gaussian: {r_hat:.3f}, between-runs 95% CI [{lo:.3f}, {hi:.3f}] on {R} r
 
 # %% [markdown]
 # The picture: the conditional rate against eps with the diagonal. Measured over 100 runs of
-# 16 s (docs/montecarlo.md): no tightening 0.50, Gaussian 0.086 [0.076, 0.096] — close to eps,
-# slightly below it, because its predicted spread is a few per cent too large (z sd 0.95) —
-# Vysochanskij–Petunin 0.027 and Cantelli 0.001: the classic ordering, which needs
-# both the right statistic and a consistent covariance.
+# 16 s (docs/montecarlo.md): no tightening 0.50, Gaussian 0.100 [0.088, 0.113] (z sd 1.00),
+# Vysochanskij–Petunin 0.034 and Cantelli 0.001: the classic ordering, which needs
+# both the right statistic and a consistent covariance. When the filter modelled the
+# current's constant mean as a random walk, its covariance was about 5 % too wide in sd. The
+# Gaussian rate was then 0.086 [0.076, 0.096], and its interval missed eps.
 
 # %%
 fig, ax = plots.new_figure(figsize=(6.0, 4.5))
