@@ -30,7 +30,9 @@ Shapes: ``A_aug`` (N, n, n), ``B_aug`` (N, n, m), ``K_anc`` (N, m, n), ``Sigma``
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg.lapack import dgesv as _gesv
 
+from .discretize import augment
 from .params import NF, NX
 from .validation import as_array, check_int, check_psd
 
@@ -39,6 +41,7 @@ __all__ = [
     "riccati_recursion",
     "propagate",
     "propagate_covariance",
+    "augmented_propagation",
     "initial_covariance",
     "thrust_covariance",
     "increment_covariance",
@@ -111,18 +114,47 @@ def ancillary_gains(A_aug, B_aug, Q_xi, R, P_f):
 
 
 def riccati_recursion(A, B, Q_xi, R, P_f):
-    """The recursion of :func:`ancillary_gains`, **inputs not validated** (the controller's hot
+    r"""The recursion of :func:`ancillary_gains`, **inputs not validated** (the controller's hot
     path checks its constant weights once, at construction; the checked form is
-    :func:`ancillary_gains`). Returns ``K (N, m, n), P (N+1, n, n)``."""
+    :func:`ancillary_gains`). Returns ``K (N, m, n), P (N+1, n, n)``.
+
+    One stage is one product of the stacked model :math:`[A_k\ B_k]` with :math:`P_{k+1}`
+    (:eq:`eq-ancillary-riccati`):
+
+    .. math::
+
+        G_k = [A_k\ B_k]^TP_{k+1}[A_k\ B_k] + \mathrm{blkdiag}(Q_\xi, R)
+            = \begin{bmatrix} Q_\xi + A_k^TP_{k+1}A_k & A_k^TP_{k+1}B_k\\
+              B_k^TP_{k+1}A_k & R + B_k^TP_{k+1}B_k\end{bmatrix},
+
+    :math:`K_k = -G_{uu}^{-1}G_{ux}`, :math:`P_k = G_{xx} + G_{xu}K_k` (the same
+    :math:`Q_\xi + A_k^TP_{k+1}(A_k + B_kK_k)`), symmetrised. The recursion is sequential;
+    the stacking (once for the horizon) leaves a handful of small products per stage.
+    """
     N, n, m = B.shape
+    AB = np.concatenate([A, B], axis=2)  # (N, n, n + m)
+    ABt = np.ascontiguousarray(np.swapaxes(AB, 1, 2))
+    W = np.zeros((n + m, n + m))
+    W[:n, :n], W[n:, n:] = Q_xi, R
     P = np.empty((N + 1, n, n))
     P[N] = P_f
     K = np.empty((N, m, n))
     for k in range(N - 1, -1, -1):
-        BtP = B[k].T @ P[k + 1]
-        K[k] = -np.linalg.solve(R + BtP @ B[k], BtP @ A[k])
-        P[k] = _sym(Q_xi + A[k].T @ P[k + 1] @ (A[k] + B[k] @ K[k]))
-    return K, P
+        G = ABt[k] @ (P[k + 1] @ AB[k]) + W
+        K[k] = _solve(G[n:, n:], G[n:, :n])  # -K_k
+        Pk = G[:n, :n] - G[:n, n:] @ K[k]
+        P[k] = 0.5 * (Pk + Pk.T)
+    return -K, P
+
+
+def _solve(a, b):
+    """``a^{-1} b`` for one small square system: LAPACK's gesv (LU with partial pivoting, what
+    ``numpy.linalg.solve`` calls) without numpy's per-call wrapping, which costs 4x the solve
+    at 4 x 4 (the Riccati recursion calls it once per stage)."""
+    _, _, x, info = _gesv(a, b)
+    if info != 0:
+        raise np.linalg.LinAlgError("Singular matrix" if info > 0 else f"gesv: info = {info}")
+    return x
 
 
 def propagate_covariance(A_aug, B_aug, K_anc, Sigma0, Bd_aug, W_d) -> np.ndarray:
@@ -168,15 +200,64 @@ def propagate_covariance(A_aug, B_aug, K_anc, Sigma0, Bd_aug, W_d) -> np.ndarray
 
 def propagate(A, B, K, Sigma0, Bd, W_d):
     """The recursion of :func:`propagate_covariance`, **inputs not validated**; ``Bd`` of shape
-    (N, n, q) (the checked form is :func:`propagate_covariance`)."""
+    (N, n, q) (the checked form is :func:`propagate_covariance`).
+
+    The closed-loop matrices :math:`A_k + B_kK_k` and the noise terms
+    :math:`B^d_kW_dB^{dT}_k` are formed for the whole horizon at once (batched products); only
+    the recursion itself runs stage by stage."""
     N, n, _ = B.shape
     Phi = A + B @ K
-    G = _sym(np.einsum("kiq,qr,kjr->kij", Bd, W_d, Bd))
+    PhiT = np.ascontiguousarray(np.swapaxes(Phi, 1, 2))
+    G = _sym(Bd @ W_d @ np.swapaxes(Bd, 1, 2))
     Sigma = np.empty((N + 1, n, n))
     Sigma[0] = Sigma0
     for k in range(N):
-        Sigma[k + 1] = _sym(Phi[k] @ Sigma[k] @ Phi[k].T + G[k])
+        S = Phi[k] @ Sigma[k] @ PhiT[k] + G[k]
+        Sigma[k + 1] = 0.5 * (S + S.T)
     return Sigma
+
+
+def augmented_propagation(A_d, B_d, P_hat, Q_xi, R, P_f, W_d):
+    r"""The covariance stage of the dF-augmented model in one call, **inputs not validated**
+    (the controller's hot path): :func:`~pmpc_edu.discretize.augment`, the ancillary gains
+    (:func:`riccati_recursion`, :eq:`eq-ancillary-riccati`), the covariance recursion from
+    :math:`\Sigma_0 = \mathrm{blkdiag}(\hat P, 0)` with :math:`B^d = [B_d; 0]`
+    (:func:`propagate`, :eq:`eq-covariance-recursion`), the thrust covariance
+    (:eq:`eq-thrust-covariance`) and :math:`J_v` (:eq:`eq-ocp`).
+
+    The same numbers as :func:`ancillary_gains`, :func:`propagate_covariance` (with
+    :func:`initial_covariance` and :func:`disturbance_input_aug`), :func:`thrust_covariance`
+    and :func:`covariance_cost` composed, without re-checking the constants at every call and
+    with the per-stage products of the last two batched over the horizon.
+
+    Parameters
+    ----------
+    A_d : (N, nx, nx) array
+    B_d : (N, nx, m) array
+        Jacobians of the discrete model along the nominal.
+    P_hat : (nx, nx) array
+        Covariance of the state estimate (symmetric PSD).
+    Q_xi, P_f : (nx + m, nx + m) arrays
+    R : (m, m) array
+    W_d : (m, m) array
+
+    Returns
+    -------
+    K_anc : (N, m, nx + m) array
+    Sigma : (N+1, nx + m, nx + m) array
+    Sigma_u : (N, m, m) array
+    J_v : float
+    """
+    N, nx, m = B_d.shape
+    A_aug, B_aug = augment(A_d, B_d)
+    K, _ = riccati_recursion(A_aug, B_aug, Q_xi, R, P_f)
+    Sigma0 = np.zeros((nx + m, nx + m))
+    Sigma0[:nx, :nx] = P_hat
+    Bd = np.zeros((N, nx + m, m))
+    Bd[:, :nx] = B_d
+    Sigma = propagate(A_aug, B_aug, K, Sigma0, Bd, W_d)
+    Sigma_u = _thrust_covariance(Sigma[:N], K, nx)
+    return K, Sigma, Sigma_u, _covariance_cost(Sigma, K, Q_xi, R, P_f)
 
 
 def initial_covariance(P_hat, nF: int = NF) -> np.ndarray:
@@ -240,9 +321,14 @@ def thrust_covariance(Sigma, K_anc, nx: int = NX) -> np.ndarray:
     m, n = K.shape[1:]
     if nx + m != n:
         raise ValueError(f"nx must equal n - m = {n - m} for K_anc of shape {K.shape}, got {nx!r}")
+    return _thrust_covariance(S, K, nx)
+
+
+def _thrust_covariance(S, K, nx: int) -> np.ndarray:
+    """:func:`thrust_covariance` on checked arrays (S: the N stages used), batched products."""
     C = K.copy()
-    C[:, :, nx:] += np.eye(m)
-    return _sym(np.einsum("kij,kjl,kml->kim", C, S, C))
+    C[:, :, nx:] += np.eye(K.shape[1])
+    return _sym(C @ S @ np.swapaxes(C, 1, 2))
 
 
 def increment_covariance(Sigma, K_anc) -> np.ndarray:
@@ -279,9 +365,18 @@ def covariance_cost(Sigma, K_anc, Q_xi, R, P_f) -> float:
     Q_xi = as_array("Q_xi", Q_xi, (n, n))
     R = as_array("R", R, (m, m))
     P_f = as_array("P_f", P_f, (n, n))
-    stage = np.einsum("ij,kji->", Q_xi, S[:N])
-    incr = np.einsum("ij,kjl,klm,kim->", R, K, S[:N], K)
-    return float(stage + incr + np.trace(P_f @ S[N]))
+    return _covariance_cost(S, K, Q_xi, R, P_f)
+
+
+def _covariance_cost(S, K, Q_xi, R, P_f) -> float:
+    r""":func:`covariance_cost` on checked arrays: the traces as sums of elementwise products,
+    :math:`\mathrm{tr}(M\Sigma) = \sum_{ij}M_{ji}\Sigma_{ij}`, with :math:`K\Sigma K^T`
+    batched over the horizon."""
+    N = K.shape[0]
+    KSK = K @ S[:N] @ np.swapaxes(K, 1, 2)
+    stage = np.sum(Q_xi.T * S[:N])
+    incr = np.sum(R.T * KSK)
+    return float(stage + incr + np.sum(P_f.T * S[N]))
 
 
 def disturbance_input_aug(B_d, nF: int = NF) -> np.ndarray:

@@ -32,13 +32,10 @@ import numpy as np
 
 from .. import obstacles as obs
 from ..covariance import (
+    augmented_propagation,
     covariance_cost,
-    disturbance_input_aug,
     estimator_recursion,
-    initial_covariance,
-    propagate,
     riccati_recursion,
-    thrust_covariance,
 )
 from ..discretize import affine_term, augment, rk4_hessian, rk4_linearise, rk4_rollout
 from ..model import inertial_velocity
@@ -285,19 +282,17 @@ def propagate_uncertainty(lin: Linearisation, P_hat, Q_xi, R, P_f, W_d, *, R_v=N
     R_v : (6, 6) array, Q_d : (4, 4) array, q_floor : float
         Only for the joint covariance (see above).
     """
-    A_aug, B_aug = augment(lin.A, lin.B)
-    K_anc, _ = riccati_recursion(A_aug, B_aug, Q_xi, R, P_f)
     if P_hat.shape[0] == NX + NF:
         if R_v is None or Q_d is None:
             raise ValueError("a joint (10, 10) P_hat needs R_v and Q_d (the filter's noise)")
+        A_aug, B_aug = augment(lin.A, lin.B)
+        K_anc, _ = riccati_recursion(A_aug, B_aug, Q_xi, R, P_f)
         Sigma_x, Sigma_u, Sigma = estimator_recursion(lin.A, lin.B, K_anc, P_hat, W_d, R_v, Q_d,
                                                       np.eye(NX), float(q_floor))
         J_v = covariance_cost(Sigma, K_anc, Q_xi, R, P_f)
         return Uncertainty(Sigma_x, Sigma_u, K_anc, float(J_v))
-    Sigma = propagate(A_aug, B_aug, K_anc, initial_covariance(P_hat),
-                      disturbance_input_aug(lin.B), W_d)
-    J_v = covariance_cost(Sigma, K_anc, Q_xi, R, P_f)
-    return Uncertainty(Sigma[:, :NX, :NX], thrust_covariance(Sigma, K_anc), K_anc, float(J_v))
+    K_anc, Sigma, Sigma_u, J_v = augmented_propagation(lin.A, lin.B, P_hat, Q_xi, R, P_f, W_d)
+    return Uncertainty(Sigma[:, :NX, :NX], Sigma_u, K_anc, J_v)
 
 
 def _opposite_pairs(H) -> list:
@@ -379,23 +374,25 @@ def activate_obstacles(x_hat, obstacles, r_A: float, t: float, form: str,
         return Activation(np.zeros(0, bool), np.zeros((0, 2)))
     v_A = inertial_velocity(x_hat)
     p_A = np.asarray(x_hat[:2], float)
-    p_avoid, t_c = np.zeros((n_o, 2)), np.full(n_o, np.inf)
-    for o, ob in enumerate(obstacles):
-        p_o = ob.position_at(t)
-        t_c[o] = obs.collision_time(p_A, v_A, r_A + ob.rho, p_o[None], ob.velocity[None],
-                                    np.array([ob.radius]))[0]
-        p_avoid[o] = p_o + (t_c[o] if np.isfinite(t_c[o]) else 0.0) * ob.velocity
+    # all obstacles at once: positions at t, velocities, radii of the safety discs
+    V = np.array([ob.velocity for ob in obstacles], float)
+    P = (np.array([ob.position for ob in obstacles], float)
+         + (t - np.array([ob.epoch for ob in obstacles], float))[:, None] * V)
+    # R_o = (r_A + rho_o) + r_o, the whole radius carried by the obstacle (r_A + rho_o is
+    # not one ego radius for all of them)
+    R_o = np.array([r_A + ob.rho + ob.radius for ob in obstacles], float)
+    t_c = obs.collision_time(p_A, v_A, 0.0, P, V, R_o)
+    p_avoid = P + np.where(np.isfinite(t_c), t_c, 0.0)[:, None] * V
     hit = t_c <= tau
     side = np.zeros(n_o, int)
     if form == "vo_cone":
         prev = np.zeros(n_o, int) if sides is None else np.asarray(sides, int)
-        for o, ob in enumerate(obstacles):
-            dp = ob.position_at(t) - p_A
-            closing = float(dp @ (v_A - ob.velocity)) > 0.0
+        for o in range(n_o):
+            closing = float((P[o] - p_A) @ (v_A - V[o])) > 0.0
             if prev[o] != 0 and closing:
                 side[o] = prev[o]
             elif hit[o]:
-                side[o] = obs.cone_side(p_A, v_A, ob.position_at(t), ob.velocity, side_rule)
+                side[o] = obs.cone_side(p_A, v_A, P[o], V[o], side_rule)
         active = side != 0
     elif form in VO_FORMS:
         active = hit
