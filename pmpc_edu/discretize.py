@@ -21,7 +21,13 @@ import math
 import numpy as np
 import scipy.linalg
 
-from .model import dynamics, jacobians
+from .model import (
+    disturbance_matrix,
+    dynamics,
+    jacobians,
+    slopes_and_jacobian,
+    thruster_matrix,
+)
 from .params import NF, NX, USVParams
 from .validation import check_positive
 
@@ -68,30 +74,32 @@ def rk4_rollout(x0, F, p: USVParams, Ts: float) -> np.ndarray:
     """
     check_positive("Ts", Ts)
     F = np.asarray(F, dtype=float)
-    N = F.shape[0]
     W, L, m, Izz = p.W_hull, p.L_hull, p.m, p.Izz
     d_u, d_v, d_vr, d_rv, d_r = p.d_u, p.d_v, p.d_vr, p.d_rv, p.d_r
     h, h2, h6 = Ts, 0.5 * Ts, Ts / 6.0
     cos, sin = math.cos, math.sin
-    def f(s, X, Y, Nz):
-        _, _, psi, u, v, r = s
+
+    def f(psi, u, v, r, X, Y, Nz):  # the slopes depend on (psi, u, v, r) only
         c, sn = cos(psi), sin(psi)
         return (u * c - v * sn, u * sn + v * c, r, (X + m * v * r - d_u * u) / m,
                 (Y - m * u * r - d_v * v - d_vr * r) / m, (Nz - d_rv * v - d_r * r) / Izz)
 
-    out = np.empty((N + 1, NX))
-    out[0] = x0
-    x = [float(v) for v in out[0]]
-    for k, (F1, F2, F3, F4) in enumerate(F.tolist()):
+    px, py, psi, u, v, r = (float(a) for a in np.asarray(x0, dtype=float))
+    rows = [(px, py, psi, u, v, r)]
+    for F1, F2, F3, F4 in F.tolist():
         tau = (F1 + F2, -(F3 + F4), 0.5 * (W * (F2 - F1) + L * (F4 - F3)))
-        k1 = f(x, *tau)
-        k2 = f([a + h2 * b for a, b in zip(x, k1, strict=True)], *tau)
-        k3 = f([a + h2 * b for a, b in zip(x, k2, strict=True)], *tau)
-        k4 = f([a + h * b for a, b in zip(x, k3, strict=True)], *tau)
-        x = [a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-             for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)]
-        out[k + 1] = x
-    return out
+        a1, b1, c1, d1, e1, g1 = f(psi, u, v, r, *tau)
+        a2, b2, c2, d2, e2, g2 = f(psi + h2 * c1, u + h2 * d1, v + h2 * e1, r + h2 * g1, *tau)
+        a3, b3, c3, d3, e3, g3 = f(psi + h2 * c2, u + h2 * d2, v + h2 * e2, r + h2 * g2, *tau)
+        a4, b4, c4, d4, e4, g4 = f(psi + h * c3, u + h * d3, v + h * e3, r + h * g3, *tau)
+        px += h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        py += h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        psi += h6 * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
+        u += h6 * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
+        v += h6 * (e1 + 2.0 * e2 + 2.0 * e3 + e4)
+        r += h6 * (g1 + 2.0 * g2 + 2.0 * g3 + g4)
+        rows.append((px, py, psi, u, v, r))
+    return np.array(rows)
 
 
 def rk4_linearise(x, F, p: USVParams, Ts: float):
@@ -126,18 +134,17 @@ def rk4_linearise(x, F, p: USVParams, Ts: float):
     F = np.asarray(F, dtype=float)
     h = Ts
     eye = np.eye(NX)
+    tau = F @ thruster_matrix(p).T  # F is held over the step: one map for the four stages
+    B_c = np.broadcast_to(disturbance_matrix(p), x.shape[:-1] + (NX, NF))
     stages = []
     xj = x
-    dk_dx = np.zeros(x.shape[:-1] + (NX, NX))
-    dk_dF = np.zeros(x.shape[:-1] + (NX, NF))
-    k = None
+    dk_dx = dk_dF = k = None
     for cj in (0.0, 0.5, 0.5, 1.0):
         if k is not None:
             xj = x + cj * h * k
-        Aj, Bj = jacobians(xj, F, p)
-        k = dynamics(xj, F, None, p)
+        k, Aj = slopes_and_jacobian(xj, tau, p)
         dk_dx = Aj @ (eye + cj * h * dk_dx) if cj > 0 else Aj
-        dk_dF = Aj @ (cj * h * dk_dF) + Bj if cj > 0 else Bj
+        dk_dF = Aj @ (cj * h * dk_dF) + B_c if cj > 0 else B_c
         stages.append((k, dk_dx, dk_dF))
     w = (1.0, 2.0, 2.0, 1.0)
     x_next = x + (h / 6.0) * sum(wi * s[0] for wi, s in zip(w, stages, strict=True))
@@ -220,11 +227,9 @@ def rk4_hessian(x, F, lam, p: USVParams, Ts: float) -> np.ndarray:
 def affine_term(x_next, A_d, B_d, x_bar, F_bar) -> np.ndarray:
     r"""Affine term :math:`c = f_d(\bar x, \bar F) - A_d\bar x - B_d\bar F` (..., 6), so that
     :math:`x_{k+1} \approx A_d x_k + B_d F_k + c_k` is exact at the linearisation point."""
-    return (
-        np.asarray(x_next)
-        - np.einsum("...ij,...j->...i", A_d, x_bar)
-        - np.einsum("...ij,...j->...i", B_d, F_bar)
-    )
+    x_bar, F_bar = np.asarray(x_bar, float), np.asarray(F_bar, float)
+    return (np.asarray(x_next) - (A_d @ x_bar[..., None])[..., 0]
+            - (B_d @ F_bar[..., None])[..., 0])
 
 
 def euler(A, B, Ts: float):

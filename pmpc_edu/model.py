@@ -24,7 +24,7 @@ from .params import NF, NX, USVParams
 
 __all__ = [
     "thruster_matrix", "rotation", "inertial_velocity", "dynamics", "jacobians",
-    "disturbance_matrix",
+    "disturbance_matrix", "slopes_and_jacobian",
 ]
 
 
@@ -198,3 +198,58 @@ def jacobians(x, F=None, p: USVParams | None = None) -> tuple[np.ndarray, np.nda
     A[..., 5, 5] = -p.d_r / Izz
     B = np.broadcast_to(_disturbance_matrix(p), batch + (NX, NF)).copy()
     return A, B
+
+
+@functools.lru_cache(maxsize=64)
+def _constant_jacobian(p: USVParams) -> np.ndarray:
+    """The entries of A = df/dx (6, 6) that do not depend on the state (damping, r in the
+    heading rate), zeros elsewhere; computed once per parameter set."""
+    m, Izz = p.m, p.Izz
+    A = np.zeros((NX, NX))
+    A[2, 5] = 1.0
+    A[3, 3] = -p.d_u / m
+    A[4, 4] = -p.d_v / m
+    A[5, 4] = -p.d_rv / Izz
+    A[5, 5] = -p.d_r / Izz
+    A.setflags(write=False)
+    return A
+
+
+def slopes_and_jacobian(x, tau, p: USVParams) -> tuple[np.ndarray, np.ndarray]:
+    r"""The right-hand side :math:`f_c` (..., 6) and its state Jacobian A (..., 6, 6) in one
+    pass, **inputs not validated** (the RK4 linearisation's four stages call it with
+    checked arrays; the checked forms are :func:`dynamics` and :func:`jacobians`, whose numbers
+    these are, :eq:`eq-kinetics`, :eq:`eq-rk4-jacobian`).
+
+    Parameters
+    ----------
+    x : (..., 6) array
+    tau : (..., 3) array
+        Body forces and moment :math:`T(F + d)` (the thrust is held over an RK4 step, so its
+        map is evaluated once per step, not once per stage).
+    p : USVParams
+    """
+    psi, u, v, r = x[..., 2], x[..., 3], x[..., 4], x[..., 5]
+    c, s = np.cos(psi), np.sin(psi)
+    m, Izz = p.m, p.Izz
+    us, vc = u * s, v * c
+    dx = np.empty(x.shape)
+    dx[..., 0] = u * c - v * s
+    dx[..., 1] = us + vc
+    dx[..., 2] = r
+    dx[..., 3] = (tau[..., 0] + m * v * r - p.d_u * u) / m
+    dx[..., 4] = (tau[..., 1] - m * u * r - p.d_v * v - p.d_vr * r) / m
+    dx[..., 5] = (tau[..., 2] - p.d_rv * v - p.d_r * r) / Izz
+    A = np.empty(x.shape[:-1] + (NX, NX))
+    A[...] = _constant_jacobian(p)
+    A[..., 0, 2] = -us - vc
+    A[..., 0, 3] = c
+    A[..., 0, 4] = -s
+    A[..., 1, 2] = dx[..., 0]
+    A[..., 1, 3] = s
+    A[..., 1, 4] = c
+    A[..., 3, 4] = r
+    A[..., 3, 5] = v
+    A[..., 4, 3] = -r
+    A[..., 4, 5] = -u - p.d_vr / m
+    return dx, A
