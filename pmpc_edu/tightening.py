@@ -131,8 +131,8 @@ class Tightening(ABC):
                 f"Sigma must have shape ({n}, {n}) or (..., {n}, {n}) to match h, got {Sigma.shape}"
             )
         rows = h.reshape(-1, n)
-        var = np.einsum("ri,...ij,rj->...r", rows, Sigma, rows)
-        scale = np.einsum("ri,...ij,rj->...r", np.abs(rows), np.abs(Sigma), np.abs(rows))
+        var = _quadratic_forms(rows, Sigma)
+        scale = _quadratic_forms(np.abs(rows), np.abs(Sigma))
         if np.any(var < -_ROUNDOFF * scale):
             raise ValueError(
                 "Sigma must be positive semidefinite: h^T Sigma h < 0 beyond round-off "
@@ -140,6 +140,12 @@ class Tightening(ABC):
             )
         out = kappa * np.sqrt(np.clip(var, 0.0, None))
         return out[..., 0] if h.ndim == 1 else out
+
+
+def _quadratic_forms(rows, Sigma) -> np.ndarray:
+    r""":math:`h_r^T\Sigma h_r` (..., r) for the rows (r, n) and every covariance (..., n, n), as
+    one batched product and a row-wise sum."""
+    return np.sum((rows @ Sigma) * rows, axis=-1)
 
 
 @dataclass(frozen=True)

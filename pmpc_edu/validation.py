@@ -175,7 +175,7 @@ def check_psd(name: str, value, n: int | None = None, *, tol: float = 1e-9) -> n
     if mat.shape[0] != mat.shape[1]:
         raise ValueError(f"{name} must be a square matrix, got shape {mat.shape}")
     scale = max(1.0, float(np.max(np.abs(mat)))) if mat.size else 1.0
-    if not np.allclose(mat, mat.T, atol=tol * scale, rtol=0.0):
+    if mat.size and not np.max(np.abs(mat - mat.T)) <= tol * scale:  # allclose, rtol = 0
         raise ValueError(f"{name} must be symmetric")
     if mat.size and np.linalg.eigvalsh(0.5 * (mat + mat.T)).min() < -tol * scale:
         raise ValueError(f"{name} must be positive semidefinite (smallest eigenvalue < 0)")
