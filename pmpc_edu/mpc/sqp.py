@@ -346,7 +346,9 @@ class SQPController:
             step = float(np.max(np.abs(out.U - U_bar)))
             steps.append(step)
             X_new = stages.rollout(ctx.x_hat, out.U, ctx.d_hat, self.p, self.Ts)
-            merit = self._merit(out.U, X_new, ctx, at)
+            # the first step is always taken: its merit is needed only if another follows
+            last = best is None and it >= self.max_iter
+            merit = np.nan if last else self._merit(out.U, X_new, ctx, at)
             accepted = best is None or merit <= merit_best + 1e-12 * abs(merit_best)
             if accepted:
                 best = Iterate(out.U, out.dU, X_new, at, out.value, out.duals)
@@ -402,8 +404,9 @@ class SQPController:
                                                sides=self._sides(), side_rule=f.vo_side)
         self._encounters = {ob.name: int(s) for ob, s in zip(self.obstacles, activation.side,
                                                                strict=True) if s}
-        self.sub.write_initial(x_hat, self.F_prev)
-        self.sub.write_reference(reference)
+        with self.sub.deferred():
+            self.sub.write_initial(x_hat, self.F_prev)
+            self.sub.write_reference(reference)
         sqrt_alpha = 0.0
         if f.terminal_set:
             sqrt_alpha = float(np.sqrt(self.terminal_level(d_hat)))
@@ -443,9 +446,10 @@ class SQPController:
             terms = stages.obstacle_terms(X_bar, self.obstacles, ctx.activation, f.obstacles,
                                           unc.Sigma_x, kappa, ctx.t, self.Ts, self.p.r_A,
                                           self.sub.n_obs)
-            self.sub.write_dynamics(lin)
-            self.sub.write_bounds(bounds)
-            self.sub.write_obstacles(terms)
+            with self.sub.deferred():
+                self.sub.write_dynamics(lin)
+                self.sub.write_bounds(bounds)
+                self.sub.write_obstacles(terms)
         return Linearised(lin, unc, bounds, terms)
 
     def _centre(self, U_bar, at: Linearised) -> np.ndarray:

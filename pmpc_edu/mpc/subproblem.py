@@ -38,6 +38,7 @@ plus parameterised linear terms (the smallest problem for cvxpy).
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import cvxpy as cp
@@ -51,6 +52,10 @@ from .formulation import OBSTACLE_FORMS
 _VO_CONE_ROWS = ("a_psi", "a_u", "a_v")
 
 __all__ = ["Subproblem"]
+
+#: The derived parameters, in the order they are refreshed: the cost's linear terms, the
+#: bounds, the obstacle rows and the trust region about the nominal.
+_REFRESHES = ("cost", "bounds", "obstacles", "trust")
 
 
 @dataclass
@@ -96,6 +101,8 @@ class Subproblem:
     #: it when it iterates: a real-time iteration never uses them)
     want_duals: bool = True
     _raw: dict = field(default_factory=dict, repr=False)
+    #: the refreshes held back by :meth:`deferred` (None: every write refreshes at once)
+    _pending: set | None = field(default=None, repr=False)
 
     def __post_init__(self):
         par = self.par
@@ -288,7 +295,7 @@ class Subproblem:
         """The current estimate x0 (6,) and the previous thrust F_prev (4,)."""
         self._raw["x0"] = self._checked("x0", x0, (NX,))
         self._raw["F_prev"] = self._checked("F_prev", F_prev, (NF,))
-        self._refresh_cost()
+        self._refresh("cost")
 
     def write_reference(self, reference) -> None:
         """The reference of the cost (:eq:`eq-stage-cost`): ``reference.x`` (N+1, 6) and
@@ -296,7 +303,7 @@ class Subproblem:
         x = self._checked("reference.x", reference.x, (self.N + 1, NX))
         xi = self._checked("reference.xi_N", reference.xi_N, (NX + NF,))
         self._raw["reference"] = (x, xi)
-        self._refresh_cost()
+        self._refresh("cost")
 
     def write_terminal_level(self, sqrt_alpha: float) -> None:
         """The radius sqrt(alpha) of the terminal ellipsoid (:eq:`eq-terminal-set`)."""
@@ -320,20 +327,18 @@ class Subproblem:
             raise ValueError("A, B, c must hold finite numbers only")
         X_bar = self._checked("X_bar", lin.X_bar, (N + 1, NX))
         U_bar = self._checked("U_bar", lin.U_bar, (N, NF))
+        A, B = np.array(A, float), np.array(B, float)  # one copy each, the stages are views
         for k in range(N):
-            self.par["A"][k].save_value(np.array(A[k]))
-            self.par["B"][k].save_value(np.array(B[k]))
+            self.par["A"][k].save_value(A[k])
+            self.par["B"][k].save_value(B[k])
         # defect of the nominal under the linear model (zero when X_bar is U_bar's rollout)
-        defect = (np.einsum("kij,kj->ki", A, X_bar[:-1]) + np.einsum("kij,kj->ki", B, U_bar)
+        defect = ((A @ X_bar[:-1, :, None])[..., 0] + (B @ U_bar[:, :, None])[..., 0]
                   + c - X_bar[1:])
         self.par["c"].save_value(defect)
         self._raw.update(X_bar=X_bar, U_bar=U_bar, A=A, B=B)
         self.par["X_bar"].save_value(X_bar)
         self.par["U_bar"].save_value(U_bar)
-        self._refresh_cost()
-        self._refresh_bounds()
-        self._refresh_obstacles()
-        self._refresh_trust()
+        self._refresh("cost", "bounds", "obstacles", "trust")
 
     def write_bounds(self, bounds) -> None:
         """The tightened bounds of a :class:`~pmpc_edu.mpc.stages.Bounds` (thrust box when the
@@ -343,7 +348,7 @@ class Subproblem:
         if self.n_state_rows:
             self._raw["x_bound"] = self._checked("x_bound", bounds.x_bound,
                                                  (self.N, self.n_state_rows))
-        self._refresh_bounds()
+        self._refresh("bounds")
 
     def write_obstacles(self, terms) -> None:
         """Normals and offsets of an :class:`~pmpc_edu.mpc.stages.ObstacleTerms`
@@ -354,13 +359,13 @@ class Subproblem:
                                            else ())
             self._raw["obstacles"] = {name: self._checked(name, getattr(terms, name), shape)
                                       for name in names}
-            self._refresh_obstacles()
+            self._refresh("obstacles")
 
     def write_trust_region(self, centre, radius: float) -> None:
         """The box ``|U - centre| <= radius``."""
         self._raw["trust"] = self._checked("trust centre", centre, (self.N, NF))
         self._write("trust", radius)
-        self._refresh_trust()
+        self._refresh("trust")
 
     def write_hessian(self, factor) -> None:
         """The block-bidiagonal factor ``(P, P_N, O, rho)`` of
@@ -379,7 +384,32 @@ class Subproblem:
             self.par["O_hess"][k].save_value(np.array(O[k] if k < N - 1 else O[k][:, :NX]))
         self.par["P_hess"][N].save_value(np.array(P_N))
 
+    @contextmanager
+    def deferred(self):
+        """Hold back the re-expression of written quantities about the nominal until the block
+        ends, then redo each derived parameter once: for several writes in a row (a new
+        nominal, its bounds and its obstacle terms), each of which would otherwise refresh what
+        the next one overwrites. Nested blocks refresh at the end of the outermost."""
+        if self._pending is not None:
+            yield self
+            return
+        self._pending = set()
+        try:
+            yield self
+        finally:
+            pending, self._pending = self._pending, None
+            self._refresh(*(name for name in _REFRESHES if name in pending))
+
     # ------------------------------------------------------------------ derived parameters
+    def _refresh(self, *names) -> None:
+        """Re-express the named quantities about the nominal (see :data:`_REFRESHES`), now or,
+        inside :meth:`deferred`, at the end of the block."""
+        if self._pending is not None:
+            self._pending.update(names)
+            return
+        for name in names:
+            getattr(self, f"_refresh_{name}")()
+
     def _refresh_cost(self) -> None:
         """Linear terms and constant of the cost about the nominal (once x0, F_prev and the
         reference are written)."""
