@@ -136,21 +136,15 @@ def rk4_linearise(x, F, p: USVParams, Ts: float):
     eye = np.eye(NX)
     tau = F @ thruster_matrix(p).T  # F is held over the step: one map for the four stages
     B_c = np.broadcast_to(disturbance_matrix(p), x.shape[:-1] + (NX, NF))
-    stages = []
-    xj = x
-    dk_dx = dk_dF = k = None
-    for cj in (0.0, 0.5, 0.5, 1.0):
-        if k is not None:
-            xj = x + cj * h * k
-        k, Aj = slopes_and_jacobian(xj, tau, p)
-        dk_dx = Aj @ (eye + cj * h * dk_dx) if cj > 0 else Aj
-        dk_dF = Aj @ (cj * h * dk_dF) + B_c if cj > 0 else B_c
-        stages.append((k, dk_dx, dk_dF))
-    w = (1.0, 2.0, 2.0, 1.0)
-    x_next = x + (h / 6.0) * sum(wi * s[0] for wi, s in zip(w, stages, strict=True))
-    A_d = eye + (h / 6.0) * sum(wi * s[1] for wi, s in zip(w, stages, strict=True))
-    B_d = (h / 6.0) * sum(wi * s[2] for wi, s in zip(w, stages, strict=True))
-    return x_next, A_d, B_d
+    k, dk_dx = slopes_and_jacobian(x, tau, p)  # stage 1: dk/dx = A(x), dk/dF = B
+    dk_dF = B_c
+    sum_k, sum_x, sum_F = k, dk_dx, dk_dF  # k1 + 2 k2 + 2 k3 + k4 and its derivatives
+    for cj, wj in ((0.5, 2.0), (0.5, 2.0), (1.0, 1.0)):  # stages 2-4: x_j = x + c_j h k_{j-1}
+        k, Aj = slopes_and_jacobian(x + cj * h * k, tau, p)
+        dk_dx = Aj @ (eye + cj * h * dk_dx)
+        dk_dF = Aj @ (cj * h * dk_dF) + B_c
+        sum_k, sum_x, sum_F = sum_k + wj * k, sum_x + wj * dk_dx, sum_F + wj * dk_dF
+    return x + (h / 6.0) * sum_k, eye + (h / 6.0) * sum_x, (h / 6.0) * sum_F
 
 
 def _weighted_hessian(mu, y) -> np.ndarray:

@@ -133,8 +133,9 @@ class RampReference:
         t = as_array("t", t, None)
         s = np.clip(self.speed * t, 0.0, self.length)
         out = np.zeros(t.shape + (NX,))
-        out[..., 0] = self.start[0] + s * self.direction[0]
-        out[..., 1] = self.start[1] + s * self.direction[1]
+        direction = self.direction
+        out[..., 0] = self.start[0] + s * direction[0]
+        out[..., 1] = self.start[1] + s * direction[1]
         out[..., 2] = self.heading
         # Exactly the end point once the point has arrived (no rounding drift).
         out[..., :2] = np.where((s >= self.length)[..., None], np.asarray(self.end), out[..., :2])
