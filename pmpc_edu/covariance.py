@@ -374,9 +374,9 @@ def _covariance_cost(S, K, Q_xi, R, P_f) -> float:
     batched over the horizon."""
     N = K.shape[0]
     KSK = K @ S[:N] @ np.swapaxes(K, 1, 2)
-    stage = np.sum(Q_xi.T * S[:N])
-    incr = np.sum(R.T * KSK)
-    return float(stage + incr + np.sum(P_f.T * S[N]))
+    stage = (Q_xi.T * S[:N]).sum()
+    incr = (R.T * KSK).sum()
+    return float(stage + incr + (P_f.T * S[N]).sum())
 
 
 def disturbance_input_aug(B_d, nF: int = NF) -> np.ndarray:

@@ -133,7 +133,7 @@ class Tightening(ABC):
         rows = h.reshape(-1, n)
         var = _quadratic_forms(rows, Sigma)
         scale = _quadratic_forms(np.abs(rows), np.abs(Sigma))
-        if np.any(var < -_ROUNDOFF * scale):
+        if (var < -_ROUNDOFF * scale).any():
             raise ValueError(
                 "Sigma must be positive semidefinite: h^T Sigma h < 0 beyond round-off "
                 f"(min {var.min():.3e})"
@@ -145,7 +145,7 @@ class Tightening(ABC):
 def _quadratic_forms(rows, Sigma) -> np.ndarray:
     r""":math:`h_r^T\Sigma h_r` (..., r) for the rows (r, n) and every covariance (..., n, n), as
     one batched product and a row-wise sum."""
-    return np.sum((rows @ Sigma) * rows, axis=-1)
+    return ((rows @ Sigma) * rows).sum(axis=-1)
 
 
 @dataclass(frozen=True)

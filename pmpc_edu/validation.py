@@ -160,7 +160,7 @@ def as_array(name: str, value, shape: tuple | None = None, *, finite: bool = Tru
         if not ok:
             want = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ")"
             raise ValueError(f"{name} must have shape {want}, got {arr.shape}")
-    if finite and not np.all(np.isfinite(arr)):
+    if finite and not np.isfinite(arr).all():
         raise ValueError(f"{name} must hold finite numbers only")
     return arr
 
@@ -174,8 +174,8 @@ def check_psd(name: str, value, n: int | None = None, *, tol: float = 1e-9) -> n
     mat = as_array(name, value, (n, n) if n is not None else (None, None))
     if mat.shape[0] != mat.shape[1]:
         raise ValueError(f"{name} must be a square matrix, got shape {mat.shape}")
-    scale = max(1.0, float(np.max(np.abs(mat)))) if mat.size else 1.0
-    if mat.size and not np.max(np.abs(mat - mat.T)) <= tol * scale:  # allclose, rtol = 0
+    scale = max(1.0, float(np.abs(mat).max())) if mat.size else 1.0
+    if mat.size and not np.abs(mat - mat.T).max() <= tol * scale:  # allclose, rtol = 0
         raise ValueError(f"{name} must be symmetric")
     if mat.size and np.linalg.eigvalsh(0.5 * (mat + mat.T)).min() < -tol * scale:
         raise ValueError(f"{name} must be positive semidefinite (smallest eigenvalue < 0)")

@@ -333,7 +333,7 @@ def tighten(unc: Uncertainty, tightening, eps: float, F_max: float, H_state=None
     if input_bounds:
         u_bound = F_max - margins_u
         empty = u_bound < 0.0
-        infeasible = bool(np.any(empty))
+        infeasible = bool(empty.any())
         u_bound = np.where(empty, F_max, u_bound)
     else:
         u_bound = np.full((N, NF), np.inf)

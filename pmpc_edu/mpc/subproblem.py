@@ -323,7 +323,7 @@ class Subproblem:
                 f"A, B, c must have shapes {(N, NX, NX)}, {(N, NX, NF)}, {(N, NX)}; "
                 f"got {A.shape}, {B.shape}, {c.shape}"
             )
-        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B)) and np.all(np.isfinite(c))):
+        if not (np.isfinite(A).all() and np.isfinite(B).all() and np.isfinite(c).all()):
             raise ValueError("A, B, c must hold finite numbers only")
         X_bar = self._checked("X_bar", lin.X_bar, (N + 1, NX))
         U_bar = self._checked("U_bar", lin.U_bar, (N, NF))
@@ -430,7 +430,7 @@ class Subproblem:
         self.par["p_term"].save_value(self.P_f @ xi_err)
         if "xi_err" in self.par:
             self.par["xi_err"].save_value(xi_err)
-        J_bar = float(np.sum(Q * e**2) + np.sum(R * dU_bar**2) + xi_err @ self.P_f @ xi_err)
+        J_bar = float((Q * e**2).sum() + (R * dU_bar**2).sum() + xi_err @ self.P_f @ xi_err)
         self.par["J_bar"].save_value(np.array(J_bar))
 
     def _refresh_bounds(self) -> None:
@@ -465,7 +465,7 @@ class Subproblem:
         arr = np.array(value, dtype=float)
         if arr.shape != tuple(shape):
             raise ValueError(f"{name} must have shape {tuple(shape)}, got {arr.shape}")
-        if not np.all(np.isfinite(arr)):
+        if not np.isfinite(arr).all():
             raise ValueError(f"{name} must hold finite numbers only")
         return arr
 
@@ -474,7 +474,7 @@ class Subproblem:
         storing it with ``Parameter.save_value`` (cvxpy's own validation costs ~36 us a write)."""
         param = self.par[name]
         arr = self._checked(f"parameter {name}", value, param.shape)
-        if param.is_nonneg() and np.any(arr < 0):
+        if param.is_nonneg() and (arr < 0).any():
             raise ValueError(f"parameter {name} must be >= 0")
         param.save_value(arr)
 
