@@ -294,3 +294,33 @@ def test_deferred_writes_give_the_same_parameters_as_immediate_ones():
                 assert (va is None) == (vb is None), name
                 if va is not None:
                     np.testing.assert_array_equal(va, vb, err_msg=name)
+
+
+# --------------------------------------------------------------------------- parameter vector
+def test_parameter_vector_equals_cvxpys_flattening():
+    import cvxpy as cp
+    from cvxpy.cvxcore.python import canonInterface
+
+    from pmpc_edu.mpc.fastpath import ClarabelFastPath
+
+    rng = np.random.default_rng(10)
+    x = cp.Variable(3)
+    M, b, w = cp.Parameter((2, 3)), cp.Parameter(2), cp.Parameter(nonneg=True)
+    S = cp.Parameter((3, 3))
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(x) + cp.sum(S @ x) + w * cp.sum(x)),
+                      [M @ x <= b])
+    for _ in range(3):  # the values change between calls: nothing stale, nothing shared
+        M.value, b.value, w.value = rng.normal(size=(2, 3)), rng.normal(size=2), rng.uniform()
+        S.value = rng.normal(size=(3, 3))
+        fast = getattr(prob, "_fast", None) or ClarabelFastPath(prob)
+        prob._fast = fast
+        got = fast.parameter_vector()
+        pp = prob._cache.param_prog
+        want = canonInterface.get_parameter_vector(
+            pp.total_param_size, pp.param_id_to_col, pp.param_id_to_size,
+            lambda i, pp=pp: np.asarray(pp.id_to_param[i].value, float))
+        np.testing.assert_array_equal(got, want)
+        got[:] = -1.0  # a copy: the next call is unaffected
+    b.value = None
+    with pytest.raises(ValueError, match="has no value"):
+        fast.parameter_vector()

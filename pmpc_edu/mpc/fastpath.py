@@ -204,6 +204,7 @@ class PersistentPath:
         self._check_cones(pp.cone_dims)
         self._pp, self._chain = pp, chain
         self._map = DataMap(pp)
+        self._pvec = self._parameter_slots(pp)
         self._cones = dims_to_solver_cones(pp.cone_dims)
         self._index = self._variable_index(pp, chain, inverse_data)
         self._dual_index = self._constraint_index(chain, inverse_data)
@@ -300,17 +301,36 @@ class PersistentPath:
 
     # ------------------------------------------------------------------ data
     def parameter_vector(self) -> np.ndarray:
-        """The flattened parameter vector p (total_param_size + 1,) of the current values."""
+        """The flattened parameter vector p (total_param_size + 1,) of the current values
+        (cvxpy's ``get_parameter_vector``: each value in column-major order at its column,
+        the constant 1 at its own), written into one vector allocated at compilation through
+        a column-major view per parameter; a copy is returned."""
         if self._pp is None:
             self._compile()
-        pp = self._pp
-        for p in pp.id_to_param.values():
-            if p.value is None:
-                raise ValueError(f"parameter {p.name()} has no value")
-        vec = canonInterface.get_parameter_vector(
-            pp.total_param_size, pp.param_id_to_col, pp.param_id_to_size,
-            lambda i: np.asarray(pp.id_to_param[i].value, float))
-        return np.ones(1) if vec is None else vec
+        vec, slots = self._pvec
+        for param, view in slots:
+            value = param.value
+            if value is None:
+                raise ValueError(f"parameter {param.name()} has no value")
+            view[...] = value
+        return vec.copy()
+
+    @staticmethod
+    def _parameter_slots(pp) -> tuple:
+        """The parameter vector (with the constant set) and, per parameter, a view of its
+        columns in the parameter's shape, column-major (how cvxpy flattens it)."""
+        vec = np.zeros(pp.total_param_size + 1)
+        slots = []
+        for pid, col in pp.param_id_to_col.items():
+            if pid == canonInterface.lo.CONSTANT_ID:
+                vec[col] = 1.0
+                continue
+            param = pp.id_to_param[pid]
+            size = pp.param_id_to_size[pid]
+            slots.append((param, vec[col:col + size].reshape(param.shape, order="F")))
+        if not pp.total_param_size:  # cvxpy's vector is then the constant alone
+            vec[:] = 1.0
+        return vec, slots
 
     def data(self) -> dict:
         """Clarabel's data for the current parameter values: ``P`` (upper triangle, CSC),
