@@ -7,15 +7,17 @@ with a backend that hands back the recorded solution, so every replayed step doe
 work of the real one except the QP call: its wall time is the time outside the solver. The
 stage times are the step's own ``StepResult.timings`` (linearise, covariance, parameters); "rest"
 is the remainder of the step (estimate checks, reference preview, VO test, trial rollout, merit,
-result).
+result). ``outside_cpu`` is the replayed step's process CPU time: on a loaded machine a
+step of a millisecond or two is often descheduled once or more (a few ms each), which the wall
+time of the whole step (``outside``) then includes; the short parts rarely are.
 
     python benchmarks/outside_solver.py [--N 20] [--steps 40] [--repeats 5] [--json OUT]
-    valgrind --tool=callgrind --callgrind-out-file=cg.out \
-        python benchmarks/outside_solver.py --repeats 1 --count-only   # instruction count
+    PYTHONHASHSEED=0 valgrind --tool=callgrind --callgrind-out-file=cg.R.out \
+        python benchmarks/outside_solver.py --steps 15 --repeats R --count-only
 
-``--count-only`` replays once and prints nothing but the number of replayed steps (the
-instruction count of interest is then callgrind's total minus that of ``--repeats 0``, which
-does everything but the replay).
+``--count-only`` prints nothing but the number of replayed steps. Instructions per replayed
+step (independent of the machine's load) = (callgrind's total with ``--repeats 2`` minus the
+total with ``--repeats 0``, which does everything but the replays) / the number printed.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from pmpc_edu.mpc.backends import QPBackend
 from pmpc_edu.scenarios import load
 from pmpc_edu.simulate import simulate
 
-PARTS = ("linearise", "covariance", "parameters", "rest", "outside")
+PARTS = ("linearise", "covariance", "parameters", "rest", "outside", "outside_cpu")
 
 
 class _Recorder(ProbabilisticNMPC):
@@ -90,9 +92,10 @@ def replay(ctrl, skip: int = 5) -> dict:
         if i < skip:
             tape.pos += 1  # one QP per step (max_iter = 1)
             continue
-        tic = time.perf_counter()
+        tic, cpu = time.perf_counter(), time.process_time()
         res = ProbabilisticNMPC.step(ctrl, x_hat, P_hat, d_hat, t)  # not recorded again
-        wall = time.perf_counter() - tic
+        wall, cpu = time.perf_counter() - tic, time.process_time() - cpu
+        times["outside_cpu"].append(cpu)  # the replayed solve call costs ~1 us
         tm = res.timings
         for key in PARTS[:3]:
             times[key].append(tm[key])
