@@ -408,6 +408,7 @@ from . import (  # noqa: E402, F401
     lesson10,
     lesson11,
     lesson12,
+    lesson13,
     lesson14,
 )
 from .lesson06 import reuses_compilation  # noqa: E402
