@@ -189,22 +189,33 @@ plots.show()
 
 # %% [markdown]
 # Next to the paper's numbers (`pmpc_edu.reproduce.PAPER`, via `paper_numbers()`;
-# {ref}`choice-calibration-targets`). The
-# paper's are over 70 s; in fast mode ours cover only the first 15 s, so compare the ratios
-# rather than the absolute values — and remember that the vehicle's parameters are placeholders
-# calibrated to the ratios ({ref}`choice-calibration-targets`, {ref}`choice-calibration`;
-# `docs/calibration.md`).
+# {ref}`choice-calibration-targets`). The paper's IAE are over its 70 s run, so only a full-mode
+# run (70 s) is compared with them. In fast mode the run covers only the first 15 s (the start
+# and the first encounter, a different mix of transients than the whole ramp), so its ratios
+# are *not* comparable with the paper's and are printed alone. For comparison, the
+# full 70 s run of `pmpc-edu reproduce` (seed 0, `figures/results.md`) gives the ratios
+# 2.15 (x), 1.36 (y) and 1.79 (pooled) against the paper's 2.00, 1.42 and 1.73 — remember that
+# the vehicle's parameters are placeholders calibrated to those ratios
+# ({ref}`choice-calibration-targets`, {ref}`choice-calibration`; `docs/calibration.md`).
 
 # %%
 paper = paper_numbers()
-print(f"IAE [m s] over {T_sim:g} s   {'x ours':>8s} {'x paper':>8s} {'y ours':>8s} {'y paper':>8s}")
-for mode in ("probabilistic", "traditional"):
-    ref = paper[mode]
-    print(f"{mode:22s} {iae[mode][0]:8.2f} {ref['iae_x']:8.2f} {iae[mode][1]:8.2f} "
-          f"{ref['iae_y']:8.2f}")  # fmt: skip
 ratio = iae["traditional"] / iae["probabilistic"]
-print(f"{'ratio trad / prob':22s} {ratio[0]:8.2f} {paper['ratios']['x']:8.2f} {ratio[1]:8.2f} "
-      f"{paper['ratios']['y']:8.2f}")  # fmt: skip
+if T_sim == sc.T_sim:  # the paper's 70 s: comparable
+    print(f"IAE [m s] over {T_sim:g} s   {'x ours':>8s} {'x paper':>8s} {'y ours':>8s} "
+          f"{'y paper':>8s}")  # fmt: skip
+    for mode in ("probabilistic", "traditional"):
+        ref = paper[mode]
+        print(f"{mode:22s} {iae[mode][0]:8.2f} {ref['iae_x']:8.2f} {iae[mode][1]:8.2f} "
+              f"{ref['iae_y']:8.2f}")  # fmt: skip
+    print(f"{'ratio trad / prob':22s} {ratio[0]:8.2f} {paper['ratios']['x']:8.2f} "
+          f"{ratio[1]:8.2f} {paper['ratios']['y']:8.2f}")  # fmt: skip
+else:  # fast mode: a short run, not comparable with the paper's 70 s
+    print(f"fast mode: IAE over the first {T_sim:g} s only (the paper's are over {sc.T_sim:g} s)")
+    for mode in ("probabilistic", "traditional"):
+        print(f"{mode:22s} x {iae[mode][0]:8.2f}  y {iae[mode][1]:8.2f} m s")
+    print(f"{'ratio trad / prob':22s} x {ratio[0]:8.2f}  y {ratio[1]:8.2f}  (first {T_sim:g} s; "
+          "not comparable with the paper's ratios)")  # fmt: skip
 
 # %% [markdown]
 # The paper also reports the traditional controller's **steady-state error** at the target,
