@@ -22,10 +22,24 @@
 #   `tightening=Cantelli()` (the paper's,
 #   distribution-free), `Gaussian()`, `VysochanskijPetunin()` or `NoTightening()`, and its
 #   violation probability `eps=`;
-# * the obstacle formulation ({ref}`choice-obstacle-per-stage`): `obstacles="penalty"` (the paper's
-#   soft penalty),
-#   `"halfplane"` (hard, linearised) or `"chance"` (the half-plane backed off by
-#   $\kappa\sigma$).
+# * the obstacle formulation ({ref}`choice-obstacle-per-stage`), `obstacles=` one of
+#   `pmpc_edu.mpc.formulation.OBSTACLE_FORMS`:
+#   * `"penalty"` (the default): a squared hinge at every stage against the obstacle's
+#     predicted position at that stage, armed by the velocity-obstacle test
+#     ({eq}`eq-obstacle-hinge`);
+#   * `"vo_point"`: the same hinge against the single avoided point $p_o + t_cv_o$ per step
+#     ({ref}`choice-obstacle-point`), kept as the instructive failure (a dead-centre crossing
+#     gives it no side to prefer, and the vessel can loop behind the obstacle);
+#   * `"halfplane"`: a hard linearised half-plane per stage with an exact-penalty slack
+#     ({eq}`eq-obstacle-halfplane`);
+#   * `"chance"`: that half-plane backed off by $\kappa\sigma$ of the vessel's and the
+#     obstacle's position covariance ({eq}`eq-obstacle-chance`);
+#   * `"vo_cone"`: the textbook velocity obstacle, the relative velocity kept outside one
+#     linearised edge of the cone, its side chosen once per encounter ({eq}`eq-vo-cone`).
+#
+#   `penalty`, `vo_point` and `vo_cone` are armed only while the velocity-obstacle test says
+#   a collision is possible (`pmpc_edu.mpc.stages.VO_FORMS`); `halfplane` and `chance` are
+#   always on.
 #
 # This lesson makes those one-line changes and compares the results over several seeds with
 # `pmpc_edu.montecarlo`. Two scenarios with state chance constraints serve two lessons:
