@@ -287,13 +287,14 @@ plots.show()
 #   $\varepsilon/3$ — more than the pair needs: the split also pays for the surge row, which
 #   belongs to the same stage.
 # * **The closed loop** is measured on few binding trials (the counts n above: a few dozen in
-#   fast mode, under two hundred in full mode), so read the interval, not the point; the
-#   events cluster in a few runs. Where it sits below the model, the one-step errors at the
-#   binding steps say why: a z mean below 0 or an sd below 1 means the realised spread is
-#   smaller, or pushed inwards, compared with the predicted Gaussian, and the same back-off
-#   then covers more than $1 - \varepsilon$ (docs/montecarlo.md: z sd 0.82–0.88 for this row on
-#   a few runs). The project's 20-run measurement of the same pair (docs/montecarlo.md): 0.054
-#   [0.025, 0.083] with individual rows against 0.009 [0, 0.018] with `joint=True`.
+#   fast mode, a few hundred in full mode), so read the interval, not the point: the events
+#   cluster in a few runs. Where it sits below the model, the one-step errors at the binding
+#   steps say why: a z mean below 0 or an sd below 1 means the realised errors are smaller, or
+#   pushed inwards, compared with the predicted Gaussian, and the same back-off then covers
+#   more than $1 - \varepsilon$. The project's larger measurements (docs/montecarlo.md): the
+#   starboard sway row with individual rows, 0.102 [0.082, 0.122] given binding over 100 runs
+#   (z sd 1.00 over all rows); the pair over 20 runs, 0.062 [0.026, 0.099] with individual rows
+#   against 0.019 [0.004, 0.033] with `joint=True` (the model: 0.1 and 0.033).
 #
 # ## 3. Recursive feasibility and soft constraints
 #
@@ -455,7 +456,8 @@ assert rel < 0.15
 # %% [markdown]
 # Then the spread along the horizon. Both propagations start from the Monte Carlo's own
 # initial sample covariance, so the comparison is about the horizon, not about sampling the
-# start:
+# start (a sample covariance carries small chance correlations between position and velocity
+# errors, so its open-loop tube can dip before it grows; from $\hat P$ itself it only grows):
 
 # %%
 E0 = X_mc[0] - X_mc[0].mean(axis=0)
@@ -471,7 +473,8 @@ real = np.sqrt(X_mc[:, :, :2].var(axis=1, ddof=1).sum(axis=1))
 for name, model in (("with K (re-planning)", pos_sd(S_K)), ("open loop (K = 0)", pos_sd(S_ol))):
     print(f"{name:21s} position sd at stage N {100 * model[-1]:.2f} cm; realised "
           f"{100 * real[-1]:.2f} cm (log ratio {np.log(real[-1] / model[-1]):+.3f})")
-assert pos_sd(S_ol)[-1] > pos_sd(S_ol)[0] and pos_sd(S_K)[-1] < pos_sd(S_K)[0]
+assert np.all(np.diff(pos_sd(propagate(np.zeros_like(K_anc), P0))) > 0)  # from P_hat: grows
+assert pos_sd(S_K)[-1] < pos_sd(S_K)[0] and pos_sd(S_K)[-1] < pos_sd(S_ol)[-1]
 assert abs(np.log(real[-1] / pos_sd(S_K)[-1])) < abs(np.log(real[-1] / pos_sd(S_ol)[-1]))
 
 fig, ax = plots.new_figure()
