@@ -531,9 +531,10 @@ assert np.median(loops[20].wall_time) > np.median(loops[1].wall_time)
 # The extra iterations buy a fraction of a per cent of IAE at several times the computing time
 # per step. Measured in full mode (70 s, seed 0, on a shared 2-core machine): IAE x 84.00
 # against 83.78 m s, y 71.30 against 71.12 m s (RTI 0.27 % and 0.26 % above converged), with
-# 4.2 QPs per step and a median time per step of 157 ms against 26 ms; 13 of the 700 converged
-# steps ended `stalled` (the trust region collapsed) instead of `converged`. The RTI loop is
-# the one `pmpc-edu reproduce` runs (the same IAE, `figures/results.md`). The sign of the
+# 4.2 QPs per step and a median time per step of 19 ms against 4.4 ms on the idle machine
+# (load average 1; under a load of 9–10 the same runs took 157 against 26 ms); 13 of the 700
+# converged steps ended `stalled` (the trust region collapsed) instead of `converged`. The RTI
+# loop is the one `pmpc-edu reproduce` runs (the same IAE, `figures/results.md`). The sign of the
 # difference can go either way: a plan optimal for the prediction model is not optimal for
 # the noisy plant. What RTI gives up is a guarantee that *each* step's plan is a KKT point;
 # what it buys is a short, predictable time per sample and a feedback delay of one QP — the
