@@ -336,7 +336,8 @@ class _Compared(ProbabilisticNMPC):
                                     *self.solvers,
                                     *[f"{n}_cpu" for n in self.solvers])}
         self.followers = _Followers(
-            lambda backend: ProbabilisticNMPC(sc, NoTightening(), max_iter=50, backend=backend),
+            lambda backend: ProbabilisticNMPC(sc, NoTightening(), max_iter=50, backend=backend,
+                                              second_order=True),
             backends)
 
     def step(self, x_hat, P_hat=None, d_hat=None, t=0.0):
