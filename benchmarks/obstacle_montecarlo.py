@@ -4,6 +4,9 @@
         --json docs/montecarlo/obstacles.json --doc docs/montecarlo.md
     python benchmarks/obstacle_montecarlo.py --from-json docs/montecarlo/obstacles.json \
         --doc docs/montecarlo.md           # re-render the table, no simulation
+    nice -n 10 python benchmarks/obstacle_montecarlo.py --runs 20 --jobs 2 --forms chance \
+        --merge-into docs/montecarlo/obstacles.json --doc docs/montecarlo.md
+                                           # re-run a subset, merge it into the saved study
 
 For every encounter variant of the battery (scenario ``encounters``) with the obstacle's
 position measured with noise and tracked (``[obstacle_noise]``), every combination (obstacle
@@ -13,7 +16,12 @@ per combination: the runs with a collision (clearance < 0 at some plant sub-step
 intrusion into the safety disc (clearance < rho), Clopper-Pearson over runs; and for the row
 forms the stage-1 obstacle-row statistic of :func:`pmpc_edu.montecarlo.
 obstacle_conditional_family` (binding share, the rate conditional on binding against eps,
-z-scores, observed against predicted row violations).
+z-scores, observed against predicted row violations) and the same test at every stage j of the
+plan (:func:`pmpc_edu.montecarlo.obstacle_stage_family`: the realised position at step k + j
+beyond the stage-j row given that it binds, pooled over j and per j, with a between-runs
+interval). ``--forms`` runs a subset of the combinations; ``--merge-into`` puts them in place
+of the same combinations of a saved study (the per-run keys both hold must agree: the same
+seeded runs), keeping the others.
 """
 
 from __future__ import annotations
@@ -36,14 +44,62 @@ COMBINATIONS = (("penalty", "cantelli", 0.1), ("halfplane", "cantelli", 0.1),
                 ("chance", "cantelli", 0.2), ("chance", "gaussian", 0.1))
 BEGIN, END = "<!-- obstacle-montecarlo:begin -->", "<!-- obstacle-montecarlo:end -->"
 #: per-run keys kept in the committed JSON (enough to recompute every statistic)
-KEEP = ("run_index", "collisions", "min_clearance", "obstacle_stage1", "fallbacks",
-        "iae_x", "iae_y")
+KEEP = ("run_index", "collisions", "min_clearance", "obstacle_stage1", "obstacle_stages",
+        "fallbacks", "iae_x", "iae_y")
 
 
 def scenario_for(variant: str, position_sd: float):
     """The battery variant with the obstacles measured with noise and tracked."""
     return load("encounters", variant).replace(
         obstacle_noise=ObstacleNoise(position_sd=position_sd))
+
+
+def select(forms=None, combinations=COMBINATIONS) -> tuple:
+    """The combinations whose obstacle form is in ``forms`` (all when None)."""
+    if forms is None:
+        return tuple(combinations)
+    known = {o for o, _, _ in combinations}
+    bad = set(forms) - known
+    if bad:
+        raise ValueError(f"forms must be among {sorted(known)}, got {sorted(bad)}")
+    return tuple(c for c in combinations if c[0] in forms)
+
+
+def merge(old: dict, new: dict) -> dict:
+    """``old`` with the combinations of ``new`` (same seed, runs, position sd) put in place of
+    the matching (variant, form, tightening, eps) entries, the others kept. The per-run keys both
+    studies hold must agree (the same seeded runs); a mismatch raises ``ValueError``."""
+    for key in ("seed", "runs", "position_sd", "T_sim"):
+        if old.get(key) != new.get(key):
+            raise ValueError(f"cannot merge studies with different {key}: {old.get(key)!r} vs "
+                             f"{new.get(key)!r}")
+    for name, v in new["variants"].items():
+        if name not in old["variants"]:
+            old["variants"][name] = v
+            continue
+        entries = old["variants"][name]["combinations"]
+        index = {(c["obstacles"], c["tightening"], c["eps"]): i for i, c in enumerate(entries)}
+        for c in v["combinations"]:
+            i = index.get((c["obstacles"], c["tightening"], c["eps"]))
+            if i is None:
+                entries.append(c)
+                continue
+            if len(entries[i]["per_run"]) != len(c["per_run"]):
+                raise ValueError(f"{name} {c['obstacles']} {c['tightening']} {c['eps']}: "
+                                 "a different number of completed runs than the saved study")
+            for r_old, r_new in zip(entries[i]["per_run"], c["per_run"], strict=True):
+                same = [k for k in r_old if k in r_new]
+                if any(r_old[k] != r_new[k] for k in same):
+                    raise ValueError(f"{name} {c['obstacles']} {c['tightening']} {c['eps']}: run "
+                                     f"{r_old.get('run_index')} differs from the saved study "
+                                     f"in {[k for k in same if r_old[k] != r_new[k]]}")
+            entries[i] = c
+    old.setdefault("reruns", []).append(
+        {"combinations": sorted({f"{c['obstacles']} {c['tightening']} {c['eps']:g}"
+                                 for v in new["variants"].values() for c in v["combinations"]}),
+         "variants": list(new["variants"]), "wall_time_s": new["wall_time_s"],
+         "package_versions": new["package_versions"]})
+    return old
 
 
 def run_study(variants=VARIANTS, combinations=COMBINATIONS, runs: int = 20, seed: int = 2026,
@@ -129,6 +185,43 @@ def table(study: dict) -> str:
     return "\n".join(lines)
 
 
+def stage_table(study: dict) -> str:
+    """The markdown table of the stage-j test (:func:`pmpc_edu.montecarlo.
+    obstacle_stage_family`) for the combinations that have it."""
+    head = ("| encounter | form | tightening, ε | stage rows binding: share | rate beyond the "
+            "stage-j row given it binds, pooled over j [95 % between-runs CI] (n) | model rate "
+            "Φ(−κ) | observed / predicted (binding trials) | inside the disc (binding trials) | "
+            "z mean, sd: binding trials (n) | z mean, sd: all stage trials (n) | per stage j: "
+            "violations / binding trials |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for name, v in study["variants"].items():
+        for c in v["combinations"]:
+            cs = c["violation"]["obstacle"].get("conditional_stage")
+            if not cs:
+                continue
+            if cs["n"]:
+                lo = cs["ci95"][0]
+                rate = (f"{cs['rate']:.3f} " + (_ci(cs, 3) if lo is not None else
+                                                "(one run: no interval)") + f" ({cs['n']})")
+                model = f"{cs['predicted'] / cs['n']:.4f}"
+            else:
+                rate, model = "– (no binding trial)", "–"
+            zb, za = cs["zscore"], cs["zscore_all"]
+            per = ", ".join(f"{j}: {e['violations']}/{e['n']}"
+                            for j, e in cs["per_stage"].items()) or "–"
+            if c["obstacles"] != "chance":
+                model = "– (no margin, no ε)"
+            lines.append("| " + " | ".join([
+                name, f"`{c['obstacles']}`", f"{c['tightening']}, {c['eps']:g}",
+                f"{cs['binding_share']:.4f}", rate, model,
+                f"{cs['violations']} / {cs['predicted']:.1f}",
+                f"{cs['intrusions']}",
+                f"{zb['mean']:+.2f}, {zb['sd']:.2f} ({zb['n']})" if zb["n"] > 1 else "–",
+                f"{za['mean']:+.2f}, {za['sd']:.2f} ({za['n']})" if za["n"] > 1 else "–",
+                per]) + " |")
+    return "\n".join(lines)
+
+
 def section(study: dict, command: str) -> str:
     """The generated block of docs/montecarlo.md (between the markers)."""
     versions = study["package_versions"]
@@ -141,6 +234,13 @@ def section(study: dict, command: str) -> str:
         f"{versions.get('clarabel')}; wall time {study['wall_time_s']:.0f} s).",
         "",
         table(study),
+        "",
+        "The chance constraint tested as posed at each stage j of the plan "
+        "({eq}`eq-obstacle-violation-stage`): trials are (step k, obstacle, stage j) whose "
+        "stage-j row binds; the event is the realised position at step k + j beyond that row "
+        "about the obstacle's true position at t_{k+j}.",
+        "",
+        stage_table(study),
         END,
     ])
 
@@ -164,20 +264,29 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--position-sd", type=float, default=0.25)
     ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--forms", default=None,
+                    help="comma-separated obstacle forms to run (default: all)")
     ap.add_argument("--json", default=None, help="write the study here")
+    ap.add_argument("--merge-into", default=None,
+                    help="merge the combinations run into this saved study and write it back")
     ap.add_argument("--from-json", default=None, help="re-render a saved study")
     ap.add_argument("--doc", default=None, help="markdown file whose generated block to replace")
     a = ap.parse_args(argv)
     if a.from_json:
         study = refresh(json.loads(Path(a.from_json).read_text()))
     else:
-        study = run_study(tuple(a.variants.split(",")), runs=a.runs, seed=a.seed,
+        combos = select(None if a.forms is None else tuple(a.forms.split(",")))
+        study = run_study(tuple(a.variants.split(",")), combos, runs=a.runs, seed=a.seed,
                           position_sd=a.position_sd, jobs=a.jobs)
-        if a.json:
+        if a.json:  # the runs themselves first (a failed merge keeps them)
             Path(a.json).write_text(json.dumps(study, separators=(",", ":")) + "\n")
+        if a.merge_into:
+            study = refresh(merge(json.loads(Path(a.merge_into).read_text()), study))
+            Path(a.merge_into).write_text(json.dumps(study, separators=(",", ":")) + "\n")
     command = (f"python benchmarks/obstacle_montecarlo.py --runs {study['runs']} --seed "
                f"{study['seed']} --position-sd {study['position_sd']:g}")
     print(table(study))
+    print(stage_table(study))
     if a.doc:
         write_doc(Path(a.doc), study, command)
     return 0

@@ -25,7 +25,9 @@ The obstacle rows have the same statistic (:ref:`choice-violation-statistic`,
 :func:`obstacle_stage1_records`): for the ``chance`` form, eps bounds the probability that the
 realised next position lies beyond the stage-1 row, about the obstacle's *true* position, given
 that the plan puts its stage-1 mean on the tightened row; the intrusion into the safety disc
-(a subset of that event) is reported beside it.
+(a subset of that event) is reported beside it. The same test at every stage j of the plan
+(:func:`obstacle_stage_records`, :eq:`eq-obstacle-violation-stage`): the realised position at
+step k + j beyond the stage-j row about the true obstacle, given that the stage-j row binds.
 """
 
 from __future__ import annotations
@@ -59,6 +61,8 @@ __all__ = [
     "conditional_rate",
     "obstacle_stage1_records",
     "obstacle_stage1_counts",
+    "obstacle_stage_records",
+    "obstacle_stage_counts",
     "BINDING_TOL",
     "BURN_IN",
 ]
@@ -534,4 +538,114 @@ def obstacle_stage1_counts(result, scenario, burn_in: float = 0.0,
             "z_n": int(z.size), "z_sum": float(z.sum()), "z_sumsq": float((z**2).sum()),
             "startup": {"trials": int(early.sum()),
                         "row_violations": int((rec["row_violated"] & early).sum())},
+            "burn_in_s": burn_in, "binding_tol": float(tol)}
+
+
+def obstacle_stage_records(result, scenario, tol: float = BINDING_TOL) -> dict:
+    r"""Per step k, obstacle and stage j = 1..N, the stage-j obstacle row the plan imposed and
+    what happened j steps later (:eq:`eq-obstacle-violation-stage`; j = 1 is
+    :func:`obstacle_stage1_records`).
+
+    For a *position* row (``halfplane``, ``chance``) at stage j — unit normal :math:`n_j`,
+    predicted centre :math:`\hat c_j`, margin :math:`m_j`, predicted sd :math:`\sigma_j` of
+    :math:`n_j^T(p_j - c_j)` (vessel covariance propagated with the ancillary gain plus the
+    tracker's), plan offset :math:`\bar r_j = n_j^T(\bar p_j - \hat c_j)` (from the recorded
+    slack: :math:`n_j^T\bar p_j` = slack + bound + margin) — with :math:`p_{k+j}` the realised
+    position and :math:`c_{k+j}` the obstacle's true position at :math:`t_{k+j}`:
+
+    * ``binding`` = :math:`|slack_j| \le` ``tol`` (the rule of :func:`stage1_records`);
+    * ``row_violated`` = :math:`n_j^T(p_{k+j} - c_{k+j}) < R_o`; ``intrusion`` =
+      :math:`\|p_{k+j} - c_{k+j}\| < R_o`;
+    * ``z`` = :math:`(n_j^T(p_{k+j} - c_{k+j}) - \bar r_j)/\sigma_j`;
+    * ``p_model`` = :math:`\Phi((R_o - \bar r_j)/\sigma_j)` (Gaussian model of
+      ``row_violated``; :math:`\Phi(-\kappa)` at a binding chance row).
+
+    ``trial`` marks the (k, obstacle, j) with a row whose outcome step k + j lies inside the run
+    (the last j - 1 steps have no outcome at stage j). A velocity row (``vo_cone``) fills only
+    ``trial`` and ``binding``. Returns (n, n_o, N) arrays plus ``t`` (n,), ``names``, ``kind``.
+    """
+    if getattr(result, "obs_has_row", None) is None:
+        raise ValueError("result must carry the obstacle rows (obs_has_row, ...): simulate "
+                         "records them for a scenario with obstacles; results saved by older "
+                         "versions do not")
+    tol = float(tol)
+    if not np.isfinite(tol) or tol <= 0:
+        raise ValueError(f"tol must be a finite number > 0, got {tol!r}")
+    kind = result.meta.get("obstacle_rows") or "none"
+    obstacles = scenario.obstacles
+    n, n_o, N = result.obs_has_row.shape
+    if n_o != len(obstacles):
+        raise ValueError(f"result has rows for {n_o} obstacles, the scenario has "
+                         f"{len(obstacles)}")
+    k_idx = np.arange(n)[:, None, None]
+    j_idx = np.arange(1, N + 1)[None, None, :]
+    inside = (k_idx + j_idx) <= n  # x[k + j] exists
+    has = result.obs_has_row & inside & (kind != "none")
+    slack = np.where(has, result.obs_slack, 0.0)
+    out = {"t": result.t[:n], "names": [ob.name for ob in obstacles], "kind": kind,
+           "trial": has, "slack": slack, "binding": has & (np.abs(slack) <= tol),
+           "infeasible": has & (slack < -tol)}
+    shape = (n, n_o, N)
+    out.update(row_violated=np.zeros(shape, bool), intrusion=np.zeros(shape, bool),
+               z=np.full(shape, np.nan), p_model=np.full(shape, np.nan))
+    if kind != "position":
+        return out
+    step = np.minimum(k_idx + j_idx, n) + np.zeros(shape, int)  # outcome sample per trial
+    t_out = result.t[step]  # (n, n_o, N)
+    c_true = np.zeros(shape + (2,))
+    for o, ob in enumerate(obstacles):
+        c_true[:, o] = ob.position_at(t_out[:, o].ravel()).reshape(n, N, 2)
+    R_o = np.array([obs.safety_radius(ob, scenario.usv.r_A) for ob in obstacles])[None, :, None]
+    nrm = result.obs_normal
+    rel = result.x[step, :2] - c_true
+    real = np.sum(nrm * rel, axis=-1)
+    plan = (result.obs_slack + result.obs_bound + result.obs_margin
+            - np.sum(nrm * result.obs_centre, axis=-1))
+    sig = result.obs_sigma
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.where(has & (sig > 0), (real - plan) / sig, np.nan)
+        p_model = np.where(has & (sig > 0), stats.norm.cdf((R_o - plan) / sig),
+                           np.where(has, (plan < R_o).astype(float), np.nan))
+    out.update(row_violated=has & (real < R_o),
+               intrusion=has & (np.linalg.norm(rel, axis=-1) < R_o), z=z, p_model=p_model)
+    return out
+
+
+def obstacle_stage_counts(result, scenario, burn_in: float = 0.0,
+                          tol: float = BINDING_TOL) -> dict:
+    """Summable per-run counts of :func:`obstacle_stage_records` per stage j = 1..N (lists of
+    length N, entry j - 1), pooled over the obstacles, over the steps k with t_k >= ``burn_in``.
+
+    ``trials``, ``binding``, ``infeasible``, ``row_violations`` and ``predicted`` (all trials:
+    observed and the Gaussian model's expected count), ``binding_row_violations``,
+    ``binding_intrusions``,
+    ``binding_predicted`` (the Gaussian model's expected row violations among the binding
+    trials), ``bz_n, bz_sum, bz_sumsq`` (z-scores of the binding trials) and ``z_n, z_sum,
+    z_sumsq`` (all trials), plus ``kind``, ``burn_in_s`` and ``binding_tol``.
+    """
+    burn_in = float(burn_in)
+    if not np.isfinite(burn_in) or burn_in < 0:
+        raise ValueError(f"burn_in must be a finite number >= 0 [s], got {burn_in!r}")
+    rec = obstacle_stage_records(result, scenario, tol)
+    late = (rec["t"] >= burn_in - 1e-9)[:, None, None] & rec["trial"]
+    b = rec["binding"] & late
+    z = np.where(np.isfinite(rec["z"]), rec["z"], 0.0)
+    zl, zb = late & np.isfinite(rec["z"]), b & np.isfinite(rec["z"])
+    p = np.where(np.isfinite(rec["p_model"]), rec["p_model"], 0.0)
+
+    def per_stage(mask, values=None, cast=int):
+        v = mask if values is None else np.where(mask, values, 0.0)
+        return [cast(x) for x in v.sum(axis=(0, 1))]
+
+    return {"kind": rec["kind"], "trials": per_stage(late), "binding": per_stage(b),
+            "infeasible": per_stage(late & rec["infeasible"]),
+            "row_violations": per_stage(late & rec["row_violated"]),
+            "predicted": per_stage(late, p, float),
+            "binding_row_violations": per_stage(b & rec["row_violated"]),
+            "binding_intrusions": per_stage(b & rec["intrusion"]),
+            "binding_predicted": per_stage(b, p, float),
+            "bz_n": per_stage(zb), "bz_sum": per_stage(zb, z, float),
+            "bz_sumsq": per_stage(zb, z**2, float),
+            "z_n": per_stage(zl), "z_sum": per_stage(zl, z, float),
+            "z_sumsq": per_stage(zl, z**2, float),
             "burn_in_s": burn_in, "binding_tol": float(tol)}

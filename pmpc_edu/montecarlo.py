@@ -14,8 +14,10 @@ measured as :ref:`choice-violation` defines them:
 * ``obstacle`` (scenarios with obstacles) - trials are steps x obstacles, an event is a realised
   separation :math:`< 0` at :math:`x_{k+1}`; beside it the stage-1 obstacle-row statistic of
   :func:`obstacle_conditional_family` (the rate beyond the row given that it binds, the number
-  set against eps for ``chance``, :eq:`eq-obstacle-violation`), and the runs with a collision
-  or an intrusion into the safety disc at some plant sub-step.
+  set against eps for ``chance``, :eq:`eq-obstacle-violation`), the same test at every stage
+  j of the plan (``conditional_stage``, :func:`obstacle_stage_family`,
+  :eq:`eq-obstacle-violation-stage`), and the runs with a collision or an intrusion into the
+  safety disc at some plant sub-step.
 
 Each family is pooled over rows and runs, with per-row results (``rows``), "any row in a step"
 (``any_row``) and per-run rates (``per_run``), each with a 95 % Clopper-Pearson interval next to
@@ -54,6 +56,7 @@ __all__ = [
     "RANDOMISE_RANGES", "make_combinations", "run_seed", "randomise_scenario",
     "replay", "run_montecarlo", "rate_summary", "pool_family", "table", "add_parser", "run_cli",
     "conditional_family", "conditional_table", "obstacle_conditional_family",
+    "obstacle_stage_family",
 ]
 
 #: Per-run randomisation of ``--randomise`` (uniform draws; obstacles around the scenario's).
@@ -158,6 +161,7 @@ def _run_row(result, scenario, run_index: int) -> dict:
         row["min_clearance"] = {k: float(np.min(v)) for k, v in clear.items()}
         if getattr(result, "obs_has_row", None) is not None:
             row["obstacle_stage1"] = metrics.obstacle_stage1_counts(result, scenario)
+            row["obstacle_stages"] = metrics.obstacle_stage_counts(result, scenario)
     return row
 
 
@@ -399,6 +403,9 @@ def obstacle_conditional_family(rows: list, rho=None) -> dict:
       (``rho`` {name: rho}) at some plant sub-step, Clopper-Pearson over runs (runs are
       independent).
 
+    * ``conditional_stage`` (:func:`obstacle_stage_family`): the same test at every stage j of
+      the plan (:eq:`eq-obstacle-violation-stage`), pooled over j and per stage.
+
     Returns ``{}`` when no run has the counts.
     """
     runs = [r["obstacle_stage1"] for r in rows if "obstacle_stage1" in r]
@@ -444,6 +451,52 @@ def obstacle_conditional_family(rows: list, rho=None) -> dict:
                     "row_violations": int(sum(s["startup"]["row_violations"] for s in runs))},
         "binding_tol": runs[0]["binding_tol"],
     })
+    stage = obstacle_stage_family(rows)
+    if stage:
+        out["conditional_stage"] = stage
+    return out
+
+
+def obstacle_stage_family(rows: list) -> dict:
+    """The chance constraint tested as posed at each stage j (:eq:`eq-obstacle-violation-stage`)
+    from the per-run ``obstacle_stages`` counts (:func:`pmpc_edu.metrics.obstacle_stage_counts`).
+
+    ``{"rate", "n", "ci95", "method"}``: the rate of a realised position p_{k+j} beyond the
+    stage-j row (about the true obstacle) among the (k, obstacle, j) trials whose stage-j row
+    binds, pooled over j, with the between-runs interval (the trials at different j and nearby
+    k overlap in time, so the run is the unit); ``violations`` (the count), ``predicted`` (the
+    Gaussian model's expected count among those trials, n Phi(-kappa) at binding chance rows),
+    ``intrusions`` (inside the safety disc), ``zscore`` of the binding trials and
+    ``zscore_all`` of every trial with a row;
+    ``per_stage`` {j: the same for stage j alone} for the stages with a binding trial, and
+    ``stages_without_binding``. Position rows only; ``{}`` otherwise or without the counts.
+    """
+    runs = [r["obstacle_stages"] for r in rows if "obstacle_stages" in r]
+    if not runs or runs[0]["kind"] != "position":
+        return {}
+
+    def arr(key):
+        return np.array([s[key] for s in runs], float)  # (runs, N)
+
+    b, k = arr("binding"), arr("binding_row_violations")
+
+    def block(sel):
+        out = metrics.conditional_rate(k[:, sel].sum(axis=1), b[:, sel].sum(axis=1))
+        out["method"] = ("(step, obstacle, stage) trials whose row binds; " + out["method"])
+        out["violations"] = int(k[:, sel].sum())
+        out["predicted"] = float(arr("binding_predicted")[:, sel].sum())
+        out["intrusions"] = int(arr("binding_intrusions")[:, sel].sum())
+        out["zscore"] = _zscore(arr("bz_n")[:, sel].sum(), arr("bz_sum")[:, sel].sum(),
+                                arr("bz_sumsq")[:, sel].sum())
+        return out
+
+    N = b.shape[1]
+    out = block(slice(None))
+    out["zscore_all"] = _zscore(arr("z_n").sum(), arr("z_sum").sum(), arr("z_sumsq").sum())
+    out["per_stage"] = {str(j + 1): block(slice(j, j + 1)) for j in range(N) if b[:, j].sum()}
+    out["stages_without_binding"] = [j + 1 for j in range(N) if not b[:, j].sum()]
+    out["binding_share"] = float(b.sum() / arr("trials").sum()) if arr("trials").sum() else None
+    out["burn_in_s"], out["binding_tol"] = runs[0]["burn_in_s"], runs[0]["binding_tol"]
     return out
 
 

@@ -46,7 +46,7 @@ eq-stage-cost eq-ocp eq-ancillary-riccati eq-covariance-recursion eq-thrust-cova
 eq-cantelli eq-gaussian eq-vp eq-tightened-state eq-tightened-input eq-bonferroni eq-vo-cone
 eq-time-to-collision eq-obstacle-hinge eq-obstacle-halfplane eq-obstacle-chance
 eq-ekf-predict eq-ekf-update eq-dob eq-terminal-dare eq-terminal-set eq-sqp-merit
-eq-kkt-residual eq-cv-tracker eq-obstacle-violation
+eq-kkt-residual eq-cv-tracker eq-obstacle-violation eq-obstacle-violation-stage
 """.split()
 CHOICE_LABELS = """
 choice-frames-signs choice-reference choice-calibration-targets choice-discretisation
