@@ -467,7 +467,7 @@ def obstacle_stage_family(rows: list) -> dict:
     k overlap in time, so the run is the unit); ``violations`` (the count), ``predicted`` (the
     Gaussian model's expected count among those trials, n Phi(-kappa) at binding chance rows),
     ``intrusions`` (inside the safety disc), ``zscore`` of the binding trials and
-    ``zscore_all`` of every trial with a row;
+    ``zscore_all`` of every trial with a row (``zscore_all_per_stage``: a list over j);
     ``per_stage`` {j: the same for stage j alone} for the stages with a binding trial, and
     ``stages_without_binding``. Position rows only; ``{}`` otherwise or without the counts.
     """
@@ -493,6 +493,8 @@ def obstacle_stage_family(rows: list) -> dict:
     N = b.shape[1]
     out = block(slice(None))
     out["zscore_all"] = _zscore(arr("z_n").sum(), arr("z_sum").sum(), arr("z_sumsq").sum())
+    zn, zs, zq = arr("z_n").sum(axis=0), arr("z_sum").sum(axis=0), arr("z_sumsq").sum(axis=0)
+    out["zscore_all_per_stage"] = [_zscore(zn[j], zs[j], zq[j]) for j in range(b.shape[1])]
     out["per_stage"] = {str(j + 1): block(slice(j, j + 1)) for j in range(N) if b[:, j].sum()}
     out["stages_without_binding"] = [j + 1 for j in range(N) if not b[:, j].sum()]
     out["binding_share"] = float(b.sum() / arr("trials").sum()) if arr("trials").sum() else None

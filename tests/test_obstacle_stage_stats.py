@@ -107,6 +107,10 @@ def test_stage_family_pools_over_stages_and_runs():
     assert fam["per_stage"]["2"]["rate"] == 1.0 and fam["intrusions"] == 4
     assert fam["binding_share"] == pytest.approx(8 / 12)
     assert fam["zscore"]["n"] == 8 and fam["zscore"]["mean"] == pytest.approx(-9.0 / 4)
+    z_all = fam["zscore_all_per_stage"]
+    assert [z["n"] for z in z_all] == [6, 6]
+    assert z_all[0]["mean"] == pytest.approx(-6.5 / 3)
+    assert z_all[1]["mean"] == pytest.approx(-8.5 / 3)
     # identical runs: the between-runs interval is degenerate, the pooled one is said to be used
     assert "Clopper-Pearson" in fam["method"]
     vel = {"obstacle_stages": dict(rows[0]["obstacle_stages"], kind="velocity")}
