@@ -231,7 +231,9 @@ def section(study: dict, command: str) -> str:
         f"{study['seed']}, {study['runs']} runs per combination, obstacle position measured "
         f"with sd {study['position_sd']:g} m; pmpc-edu {versions.get('pmpc-edu')}, numpy "
         f"{versions.get('numpy')}, cvxpy {versions.get('cvxpy')}, clarabel "
-        f"{versions.get('clarabel')}; wall time {study['wall_time_s']:.0f} s).",
+        f"{versions.get('clarabel')}; wall time {study['wall_time_s']:.0f} s)."
+        + "".join(f" Re-run with the same seed and merged: {', '.join(r['combinations'])} "
+                  f"({r['wall_time_s']:.0f} s)." for r in study.get("reruns", [])),
         "",
         table(study),
         "",
@@ -274,6 +276,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.from_json:
         study = refresh(json.loads(Path(a.from_json).read_text()))
+        if a.json:  # the refreshed statistics (e.g. after a change of the families)
+            Path(a.json).write_text(json.dumps(study, separators=(",", ":")) + "\n")
     else:
         combos = select(None if a.forms is None else tuple(a.forms.split(",")))
         study = run_study(tuple(a.variants.split(",")), combos, runs=a.runs, seed=a.seed,
