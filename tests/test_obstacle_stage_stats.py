@@ -244,3 +244,18 @@ def test_script_subset_and_merge():
         om.merge(json.loads(json.dumps(old)), study([entry("chance", collisions=1)]))
     with pytest.raises(ValueError, match="runs"):
         om.merge(json.loads(json.dumps(old)), study([entry("chance")], runs=3))
+
+
+def test_committed_study_has_the_stage_test_and_the_doc_is_in_sync():
+    om = _script()
+    saved = json.loads((ROOT / "docs" / "montecarlo" / "obstacles.json").read_text())
+    fresh = om.refresh(json.loads(json.dumps(saved)))
+    for v in saved["variants"].values():
+        for c in v["combinations"]:
+            cs = c["violation"]["obstacle"].get("conditional_stage")
+            assert (cs is not None) == (c["obstacles"] == "chance")
+            if cs:
+                assert set(cs) >= {"rate", "n", "ci95", "method", "per_stage"}
+                assert cs["n"] == sum(e["n"] for e in cs["per_stage"].values())
+    assert json.dumps(fresh, sort_keys=True) == json.dumps(saved, sort_keys=True)
+    assert om.stage_table(saved) in (ROOT / "docs" / "montecarlo.md").read_text()
