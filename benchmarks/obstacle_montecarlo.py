@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 
@@ -65,10 +66,25 @@ def select(forms=None, combinations=COMBINATIONS) -> tuple:
     return tuple(c for c in combinations if c[0] in forms)
 
 
+def _same(a, b, rel: float = 1e-9) -> bool:
+    """Equal per-run values: counts, flags and names exactly, floats to ``rel`` (a changed
+    summation order moves the last digits, not the runs)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k], rel) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(x, y, rel) for x, y in zip(a, b, strict=True))
+    if isinstance(a, float) or isinstance(b, float):
+        if isinstance(a, bool) or isinstance(b, bool) or a is None or b is None:
+            return a == b
+        return math.isclose(a, b, rel_tol=rel, abs_tol=1e-12)
+    return a == b
+
+
 def merge(old: dict, new: dict) -> dict:
     """``old`` with the combinations of ``new`` (same seed, runs, position sd) put in place of
     the matching (variant, form, tightening, eps) entries, the others kept. The per-run keys both
-    studies hold must agree (the same seeded runs); a mismatch raises ``ValueError``."""
+    studies hold must agree (the same seeded runs: counts exactly, floats to 1e-9 relative); a
+    mismatch raises ``ValueError``."""
     for key in ("seed", "runs", "position_sd", "T_sim"):
         if old.get(key) != new.get(key):
             raise ValueError(f"cannot merge studies with different {key}: {old.get(key)!r} vs "
@@ -88,11 +104,11 @@ def merge(old: dict, new: dict) -> dict:
                 raise ValueError(f"{name} {c['obstacles']} {c['tightening']} {c['eps']}: "
                                  "a different number of completed runs than the saved study")
             for r_old, r_new in zip(entries[i]["per_run"], c["per_run"], strict=True):
-                same = [k for k in r_old if k in r_new]
-                if any(r_old[k] != r_new[k] for k in same):
+                bad = [k for k in r_old if k in r_new and not _same(r_old[k], r_new[k])]
+                if bad:
                     raise ValueError(f"{name} {c['obstacles']} {c['tightening']} {c['eps']}: run "
                                      f"{r_old.get('run_index')} differs from the saved study "
-                                     f"in {[k for k in same if r_old[k] != r_new[k]]}")
+                                     f"in {bad}")
             entries[i] = c
     old.setdefault("reruns", []).append(
         {"combinations": sorted({f"{c['obstacles']} {c['tightening']} {c['eps']:g}"

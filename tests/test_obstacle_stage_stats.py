@@ -242,6 +242,13 @@ def test_script_subset_and_merge():
     assert merged["reruns"][0]["combinations"] == ["chance cantelli 0.1"]
     with pytest.raises(ValueError, match="differs"):
         om.merge(json.loads(json.dumps(old)), study([entry("chance", collisions=1)]))
+    # floats to rounding (a changed summation order), counts exactly
+    base = study([entry("penalty"), entry("chance", iae_x=26.982005596735657, n=[1, 2])])
+    om.merge(json.loads(json.dumps(base)),
+             study([entry("chance", iae_x=26.9820055967007, n=[1, 2])]))
+    for bad in ({"iae_x": 26.99, "n": [1, 2]}, {"iae_x": 26.982005596735657, "n": [1, 3]}):
+        with pytest.raises(ValueError, match="differs"):
+            om.merge(json.loads(json.dumps(base)), study([entry("chance", **bad)]))
     with pytest.raises(ValueError, match="runs"):
         om.merge(json.loads(json.dumps(old)), study([entry("chance")], runs=3))
 
