@@ -1,5 +1,5 @@
 """The course site: built once per session by ``pmpc_edu.site.build_site`` (Sphinx with
-warnings as errors, the 11 lessons executed in fast mode) and opened in headless Chromium.
+warnings as errors, every lesson executed in fast mode) and opened in headless Chromium.
 
 Checked in the browser (Playwright driving Debian's ``/usr/bin/chromium``): the index, a theory
 page and every lesson page load without console errors, page errors or failed requests; math

@@ -21,8 +21,9 @@ class ObstacleRows:
     ``halfplane``), ``"velocity"`` (``vo_cone``: the linearised edge of the cone,
     :math:`a^T(\psi_1, u_1, v_1) \ge b`, ``normal`` the edge normal m of
     :math:`m^T(v_A - v_o) \ge 0`, no margin) or ``"none"`` (the penalty forms have no row).
+    The arrays run over the obstacles and stages 1..N, shape (n_o, N); stage 1 is ``[:, 0]``.
 
-    Attributes (arrays over the obstacles and stages 1..N, (n_o, N); stage 1 is ``[:, 0]``)
+    Attributes
     ----------
     kind : str
     has_row : (n_o, N) bool array
