@@ -438,6 +438,25 @@ def conditional_rate(k, n, level: float = 0.95) -> dict:
             "method": method}
 
 
+def _obstacle_rows_input(result, scenario, tol, need_plan: bool = False):
+    """Check that ``result`` carries obstacle rows for ``scenario``'s obstacles (and the
+    stage-1 plan ``X1`` when ``need_plan``); return (row kind, obstacles, tol as a float)."""
+    if getattr(result, "obs_has_row", None) is None or (
+            need_plan and getattr(result, "X1", None) is None):
+        wanted = "obs_has_row, ..., X1" if need_plan else "obs_has_row, ..."
+        raise ValueError(f"result must carry the obstacle rows ({wanted}): simulate records "
+                         "them for a scenario with obstacles; results saved by older versions "
+                         "do not")
+    tol = float(tol)
+    if not np.isfinite(tol) or tol <= 0:
+        raise ValueError(f"tol must be a finite number > 0, got {tol!r}")
+    n_o = result.obs_has_row.shape[1]
+    if n_o != len(scenario.obstacles):
+        raise ValueError(f"result has rows for {n_o} obstacles, the scenario has "
+                         f"{len(scenario.obstacles)}")
+    return result.meta.get("obstacle_rows") or "none", scenario.obstacles, tol
+
+
 def obstacle_stage1_records(result, scenario, tol: float = BINDING_TOL) -> dict:
     r"""Per step and obstacle, the stage-1 obstacle row the plan imposed and what happened
     (:ref:`choice-violation-statistic`, :eq:`eq-obstacle-chance`, :eq:`eq-obstacle-violation`).
@@ -467,19 +486,8 @@ def obstacle_stage1_records(result, scenario, tol: float = BINDING_TOL) -> dict:
     penalty forms there are no trials. Returns (n, n_o) arrays plus ``t`` (n,), ``names``
     (n_o,) and ``kind``.
     """
-    if getattr(result, "obs_has_row", None) is None or getattr(result, "X1", None) is None:
-        raise ValueError("result must carry the obstacle rows (obs_has_row, ..., X1): simulate "
-                         "records them for a scenario with obstacles; results saved by older "
-                         "versions do not")
-    tol = float(tol)
-    if not np.isfinite(tol) or tol <= 0:
-        raise ValueError(f"tol must be a finite number > 0, got {tol!r}")
-    kind = result.meta.get("obstacle_rows") or "none"
-    obstacles = scenario.obstacles
+    kind, obstacles, tol = _obstacle_rows_input(result, scenario, tol, need_plan=True)
     n, n_o = result.obs_has_row.shape[:2]
-    if n_o != len(obstacles):
-        raise ValueError(f"result has rows for {n_o} obstacles, the scenario has "
-                         f"{len(obstacles)}")
     has = result.obs_has_row[:, :, 0] & (kind != "none")
     slack = result.obs_slack[:, :, 0]
     out = {"t": result.t[:n], "names": [ob.name for ob in obstacles], "kind": kind,
@@ -564,19 +572,8 @@ def obstacle_stage_records(result, scenario, tol: float = BINDING_TOL) -> dict:
     (the last j - 1 steps have no outcome at stage j). A velocity row (``vo_cone``) fills only
     ``trial`` and ``binding``. Returns (n, n_o, N) arrays plus ``t`` (n,), ``names``, ``kind``.
     """
-    if getattr(result, "obs_has_row", None) is None:
-        raise ValueError("result must carry the obstacle rows (obs_has_row, ...): simulate "
-                         "records them for a scenario with obstacles; results saved by older "
-                         "versions do not")
-    tol = float(tol)
-    if not np.isfinite(tol) or tol <= 0:
-        raise ValueError(f"tol must be a finite number > 0, got {tol!r}")
-    kind = result.meta.get("obstacle_rows") or "none"
-    obstacles = scenario.obstacles
+    kind, obstacles, tol = _obstacle_rows_input(result, scenario, tol)
     n, n_o, N = result.obs_has_row.shape
-    if n_o != len(obstacles):
-        raise ValueError(f"result has rows for {n_o} obstacles, the scenario has "
-                         f"{len(obstacles)}")
     k_idx = np.arange(n)[:, None, None]
     j_idx = np.arange(1, N + 1)[None, None, :]
     inside = (k_idx + j_idx) <= n  # x[k + j] exists
