@@ -44,7 +44,10 @@ math_eqref_format = "({number})"
 # "cache": executed once, stored in jupyter-cache, re-executed only when a code cell changes.
 nb_execution_mode = os.environ.get("PMPC_SITE_EXECUTION", "cache")
 nb_execution_cache_path = os.environ.get("PMPC_SITE_CACHE", ".jupyter_cache")
-nb_execution_timeout = 600
+# Per cell [s]; nbclient also waits this long for the kernel's first kernel_info reply, which a
+# kernel-start race occasionally loses (it then goes on without it): 180 s bounds that stall,
+# far above the longest fast-mode cell (about 15 s, or a minute on a loaded machine).
+nb_execution_timeout = 180
 nb_execution_in_temp = True  # a lesson finds nothing relative to the repository
 nb_execution_raise_on_error = True  # a failing cell fails the build
 nb_execution_show_tb = True
