@@ -63,6 +63,7 @@ from .validation import (
     check_nonnegative,
     check_positive,
     check_psd,
+    check_psd_stack,
     frozen_array,
 )
 
@@ -519,8 +520,7 @@ def chance_margin(n, Sigma_pos, kappa) -> np.ndarray:
     S = np.broadcast_to(S, (n.shape[0], 2, 2)) if S.shape == (2, 2) else S
     if S.shape != (n.shape[0], 2, 2):
         raise ValueError(f"Sigma_pos must have shape ({n.shape[0]}, 2, 2) or (2, 2)")
-    for i in range(S.shape[0]):
-        check_psd(f"Sigma_pos[{i}]", S[i], 2)
+    check_psd_stack("Sigma_pos", S, 2)
     var = np.einsum("ni,nij,nj->n", n, S, n)
     return kappa * np.sqrt(np.maximum(var, 0.0))
 

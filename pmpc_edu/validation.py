@@ -25,6 +25,7 @@ __all__ = [
     "check_finite",
     "check_positive",
     "check_psd",
+    "check_psd_stack",
     "check_nonnegative",
     "number_of_steps",
 ]
@@ -174,12 +175,35 @@ def check_psd(name: str, value, n: int | None = None, *, tol: float = 1e-9) -> n
     mat = as_array(name, value, (n, n) if n is not None else (None, None))
     if mat.shape[0] != mat.shape[1]:
         raise ValueError(f"{name} must be a square matrix, got shape {mat.shape}")
-    scale = max(1.0, float(np.abs(mat).max())) if mat.size else 1.0
-    if mat.size and not np.abs(mat - mat.T).max() <= tol * scale:  # allclose, rtol = 0
-        raise ValueError(f"{name} must be symmetric")
-    if mat.size and np.linalg.eigvalsh(0.5 * (mat + mat.T)).min() < -tol * scale:
-        raise ValueError(f"{name} must be positive semidefinite (smallest eigenvalue < 0)")
-    return 0.5 * (mat + mat.T)
+    return _psd_rule(mat[None], tol, lambda i: name)[0]
+
+
+def check_psd_stack(name: str, value, n: int | None = None, *,
+                    tol: float = 1e-9) -> np.ndarray:
+    """:func:`check_psd` for a stack (k, n, n) of matrices at once (one batched eigenvalue
+    call); the error names the first offending matrix, ``name[i]``."""
+    mats = as_array(name, value, (None, n, n) if n is not None else (None, None, None))
+    if mats.shape[1] != mats.shape[2]:
+        raise ValueError(f"{name} must be a stack of square matrices, got shape {mats.shape}")
+    return _psd_rule(mats, tol, lambda i: f"{name}[{i}]")
+
+
+def _psd_rule(mats: np.ndarray, tol: float, name_of) -> np.ndarray:
+    """The symmetric parts of a stack (k, n, n); raise naming ``name_of(i)`` for the first
+    matrix that is not symmetric to ``tol`` relative, or has an eigenvalue below ``-tol``
+    times its largest magnitude."""
+    sym = 0.5 * (mats + mats.transpose(0, 2, 1))
+    if not mats.size:
+        return sym
+    scale = np.maximum(1.0, np.abs(mats).max(axis=(1, 2)))
+    asym = ~(np.abs(mats - mats.transpose(0, 2, 1)).max(axis=(1, 2)) <= tol * scale)
+    if asym.any():
+        raise ValueError(f"{name_of(int(np.argmax(asym)))} must be symmetric")
+    negative = np.linalg.eigvalsh(sym).min(axis=1) < -tol * scale
+    if negative.any():
+        raise ValueError(f"{name_of(int(np.argmax(negative)))} must be positive semidefinite "
+                         "(smallest eigenvalue < 0)")
+    return sym
 
 
 def frozen_array(value) -> np.ndarray:

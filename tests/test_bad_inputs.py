@@ -316,3 +316,24 @@ def test_cli_subprocess_exit_2_one_line(tmp_path, argv, name):
     assert name in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_stacked_psd_check_decides_as_the_single_one():
+    """check_psd_stack gives, matrix by matrix, the verdict and the symmetric part of
+    check_psd (random PSD, slightly indefinite and slightly asymmetric matrices)."""
+    from pmpc_edu.validation import check_psd, check_psd_stack
+
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        L = rng.normal(size=(3, 3))
+        M = L @ L.T + rng.choice([0.0, -1.0]) * abs(np.linalg.eigvalsh(L @ L.T).min()) * 1.001 \
+            * np.eye(3)
+        M = M + rng.choice([0.0, 1e-6]) * rng.normal(size=(3, 3))
+        stack = np.stack([np.eye(3), M])
+        try:
+            single = check_psd("M", M, 3)
+        except ValueError as exc:
+            with pytest.raises(ValueError, match=r"S\[1\] " + str(exc).split("M ", 1)[1][:8]):
+                check_psd_stack("S", stack, 3)
+        else:
+            np.testing.assert_array_equal(check_psd_stack("S", stack, 3)[1], single)

@@ -406,6 +406,13 @@ def test_chance_margin_matches_direct_computation():
         chance_margin(n, np.tile(np.diag([1.0, -1.0]), (6, 1, 1)), kappa)
     with pytest.raises(ValueError, match="Sigma_pos"):
         chance_margin(n, np.eye(3), kappa)
+    bad = S.copy()
+    bad[4] = np.diag([1.0, -1e-3])  # one indefinite stage: named by its index
+    with pytest.raises(ValueError, match=r"Sigma_pos\[4\] must be positive semidefinite"):
+        chance_margin(n, bad, kappa)
+    bad[4] = S[4] + np.array([[0.0, 1e-3], [0.0, 0.0]])
+    with pytest.raises(ValueError, match=r"Sigma_pos\[4\] must be symmetric"):
+        chance_margin(n, bad, kappa)
     with pytest.raises(ValueError, match="kappa"):
         chance_margin(n, S, -1.0)
 

@@ -32,7 +32,7 @@ import numpy as np
 
 from ..estimation import observable_subspace
 from ..metrics import BINDING_TOL
-from ..obstacles import Obstacle, predicted_covariances
+from ..obstacles import Obstacle
 from ..params import NF, NX
 from ..terminal import (
     reference_linearisation,
@@ -512,17 +512,17 @@ class SQPController:
             clarabel_status=None if out is None else out.solver_status,
             terminal_slack=slack, tightening_infeasible=bool(at.bounds.infeasible),
             kkt_residual=kkt, obstacle_rows=_obstacle_rows(
-                X, at.unc.Sigma_x, self.obstacles, ctx.activation, at.terms,
-                self.formulation.obstacles, ctx.t, self.Ts, imposed=not is_fallback),
+                X, at.unc.Sigma_x, len(self.obstacles), ctx.activation, at.terms,
+                self.formulation.obstacles, imposed=not is_fallback),
         )
 
 
-def _obstacle_rows(X, Sigma_x, obstacles, activation, terms, form, t, Ts,
+def _obstacle_rows(X, Sigma_x, n_o: int, activation, terms, form,
                    imposed=True) -> ObstacleRows | None:
-    """The obstacle rows at stages 1..N of a plan X (N+1, 6) under the terms it was solved with
-    (:class:`~pmpc_edu.mpc.result.ObstacleRows`; Sigma_x (N+1, 6, 6)); ``imposed`` False for a
-    fallback plan."""
-    n_o, N = len(obstacles), X.shape[0] - 1
+    """The rows of the ``n_o`` obstacles at stages 1..N of a plan X (N+1, 6) under the terms it
+    was solved with (:class:`~pmpc_edu.mpc.result.ObstacleRows`; Sigma_x (N+1, 6, 6));
+    ``imposed`` False for a fallback plan."""
+    N = X.shape[0] - 1
     if not n_o:
         return None
     kind = {"halfplane": "position", "chance": "position", "vo_cone": "velocity"}.get(form,
@@ -530,7 +530,7 @@ def _obstacle_rows(X, Sigma_x, obstacles, activation, terms, form, t, Ts,
     has = np.zeros((n_o, N), bool)
     normal, centre = np.zeros((n_o, N, 2)), np.zeros((n_o, N, 2))
     bound, margin, slack, sigma = (np.zeros((n_o, N)) for _ in range(4))
-    for o, ob in enumerate(obstacles):
+    for o in range(n_o):
         if kind == "none" or not activation.active[o] or terms.centres[o] is None:
             continue
         centre[o] = terms.centres[o]
@@ -538,17 +538,17 @@ def _obstacle_rows(X, Sigma_x, obstacles, activation, terms, form, t, Ts,
             n = np.stack([terms.n_x[o], terms.n_y[o]], axis=1)
             if form == "chance":
                 margin[o] = terms.margins[o]
-            S = Sigma_x[1:, :2, :2] + predicted_covariances(ob, t, N, Ts)
-            w, lhs = n, np.sum(n * X[1:, :2], axis=1)
+            lhs = np.sum(n * X[1:, :2], axis=1)
+            sigma[o] = terms.sds[o]  # computed with the terms, along the same normals
             has[o] = True
         else:
             n = terms.cone_normals[o]
             w = np.stack([terms.a_psi[o], terms.a_u[o], terms.a_v[o]], axis=1)
             S, lhs = Sigma_x[1:, 2:5, 2:5], np.sum(w * X[1:, 2:5], axis=1)
+            sigma[o] = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", w, S, w), 0.0))
             has[o] = np.any(n != 0.0, axis=1)  # a released stage has a zero row
         normal[o] = n
         bound[o] = terms.g[o] - margin[o]
         slack[o] = np.where(has[o], lhs - terms.g[o], 0.0)
-        sigma[o] = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", w, S, w), 0.0))
     binding = has & (np.abs(slack) <= BINDING_TOL) & bool(imposed)
     return ObstacleRows(kind, has, normal, bound, margin, slack, binding, centre, sigma)

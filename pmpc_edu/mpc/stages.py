@@ -206,6 +206,10 @@ class ObstacleTerms:
         1..N (:func:`pmpc_edu.obstacles.vo_cone_terms`).
     cone_normals : tuple
         ``vo_cone`` only: per obstacle, the edge normals (N, 2) (zero rows released), else None.
+    sds : tuple
+        ``halfplane`` and ``chance``: per obstacle, the predicted sd (N,) [m] of the relative
+        position along each row's normal, :math:`\\sqrt{n_i^T(\\Sigma_{x,i} + \\Sigma_{o,i})n_i}`
+        (the chance margin is kappa times it), else None.
     """
 
     n_x: np.ndarray
@@ -217,6 +221,7 @@ class ObstacleTerms:
     a_u: np.ndarray | None = None
     a_v: np.ndarray | None = None
     cone_normals: tuple = ()
+    sds: tuple = ()
 
 
 # ---------------------------------------------------------------------- stages
@@ -415,7 +420,7 @@ def obstacle_terms(X_bar, obstacles, activation: Activation, form: str, Sigma_x,
     cone = form == "vo_cone"
     a = np.zeros((3, n_slots, N)) if cone else None
     centres, margins = [None] * len(obstacles), [0.0] * len(obstacles)
-    normals = [None] * len(obstacles)
+    normals, sds = [None] * len(obstacles), [None] * len(obstacles)
     p_bar = X_bar[1:, :2]
     for o, ob in enumerate(obstacles):
         if not activation.active[o]:
@@ -434,10 +439,12 @@ def obstacle_terms(X_bar, obstacles, activation: Activation, form: str, Sigma_x,
         else:
             centres[o] = obs.predicted_centres(ob, t, N, Ts)
             margin = None
-            if form == "chance":
+            if form in ("chance", "halfplane"):  # the rows' predicted sd (the chance margin)
                 n0 = obs.unit_normals(p_bar, centres[o])
                 S = Sigma_x[1:, :2, :2] + obs.predicted_covariances(ob, t, N, Ts)
-                margin = margins[o] = obs.chance_margin(n0, S, kappa)
+                sds[o] = obs.chance_margin(n0, S, 1.0)
+                if form == "chance":
+                    margin = margins[o] = kappa * sds[o]
             n, gi = obs.halfplane_terms(p_bar, centres[o], R_o, margin)
             if form == "penalty":
                 w = np.sqrt(ob.gain)
@@ -446,7 +453,7 @@ def obstacle_terms(X_bar, obstacles, activation: Activation, form: str, Sigma_x,
     if cone:
         return ObstacleTerms(n_x, n_y, g, tuple(centres), tuple(margins), a[0], a[1], a[2],
                              tuple(normals))
-    return ObstacleTerms(n_x, n_y, g, tuple(centres), tuple(margins))
+    return ObstacleTerms(n_x, n_y, g, tuple(centres), tuple(margins), sds=tuple(sds))
 
 
 def lagrangian_factor(lin: Linearisation, lam, Q, R, P_f, d_hat, p, Ts: float, active=None):
