@@ -305,29 +305,52 @@ def _run_dask(fn, tasks, workers, scheduler, done) -> None:
         client = Client(scheduler if scheduler is not None else cluster,
                         set_as_default=False)
     futures = []
-    try:
-        tag = uuid.uuid4().hex[:8]
-        futures = [client.submit(fn, *args, key=f"pmpc-run-{tag}-{i}", pure=False)
-                   for i, args in enumerate(tasks)]
-        index = {f.key: i for i, f in enumerate(futures)}
-        for fut in as_completed(futures, loop=client.loop):
-            try:
-                result = fut.result()
-            except Exception as exc:  # noqa: BLE001 - a lost worker, reported as a failure
-                result = exc
-            done(index[fut.key], result)
-    except BaseException:
-        with contextlib.suppress(Exception):
-            client.cancel(futures)
-        if cluster is not None:  # our own workers: stop the running runs now, not in 4 s
-            _terminate_local_workers(cluster)
-        raise
-    finally:
-        with contextlib.suppress(Exception):
-            client.close()
-        if cluster is not None:
+    with contextlib.ExitStack() as teardown:
+        try:
+            tag = uuid.uuid4().hex[:8]
+            futures = [client.submit(fn, *args, key=f"pmpc-run-{tag}-{i}", pure=False)
+                       for i, args in enumerate(tasks)]
+            index = {f.key: i for i, f in enumerate(futures)}
+            # Results are gathered on the client's event-loop thread (``with_results``), so the
+            # main thread only ever waits on a condition here: a Ctrl-C then lands in our code,
+            # not inside ``distributed.utils.sync``, whose cancel callback fails with a NameError
+            # (and prints a traceback) when interrupted before its coroutine has started.
+            for fut, result in as_completed(futures, loop=client.loop, with_results=True,
+                                            raise_errors=False):
+                if fut.status == "error":  # (type, exception, traceback): a failed or lost run
+                    result = result[1]
+                done(index[fut.key], result)
+        except BaseException:
+            # We stop the workers on purpose: the scheduler and the client then log the broken
+            # connections as errors with tracebacks. Silence them until the cluster is closed.
+            teardown.enter_context(_silenced_loggers("distributed", "tornado"))
             with contextlib.suppress(Exception):
-                cluster.close()
+                client.cancel(futures)
+            if cluster is not None:  # our own workers: stop the running runs now, not in 4 s
+                _terminate_local_workers(cluster)
+            raise
+        finally:
+            with contextlib.suppress(Exception):
+                client.close()
+            if cluster is not None:
+                with contextlib.suppress(Exception):
+                    cluster.close()
+
+
+@contextlib.contextmanager
+def _silenced_loggers(*names):
+    """Raise the named loggers above CRITICAL for the block; restore their levels after."""
+    import logging
+
+    loggers = [logging.getLogger(n) for n in names]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL + 1)
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels, strict=True):
+            lg.setLevel(level)
 
 
 def _terminate_local_workers(cluster) -> None:

@@ -2,6 +2,7 @@
 Monte Carlo (in-process, process pool, dask), SIGINT, failures, singular noise, warnings."""
 
 import json
+import math
 import os
 import re
 import signal
@@ -402,6 +403,15 @@ def test_local_cluster_gives_the_same_rows_as_jobs_1(reference_study):
     assert two["meta"]["execution"] == {"backend": "dask", "workers": 2, "scheduler": None,
                                         "resumed_runs": 0}
     assert _rows(two) == _rows(doc)
+
+
+@pytest.mark.parametrize("backend", ["pool", pytest.param("dask", marks=needs_dask)])
+def test_a_run_that_raises_reaches_on_done_as_its_exception(backend):
+    got = {}
+    mcrunner.execute(math.sqrt, [(4.0,), (-1.0,), (9.0,)], got.__setitem__, backend=backend,
+                     workers=2, progress=False)
+    assert got[0] == 2.0 and got[2] == 3.0
+    assert isinstance(got[1], ValueError) and "math domain error" in str(got[1])
 
 
 @needs_dask

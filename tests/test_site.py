@@ -10,7 +10,8 @@ every page resolves, and nothing is loaded from the network.
 ``.ci/run`` installs Chromium when it is missing; the browser tests skip, with the reason,
 only when it could not be installed (``PMPC_CHROMIUM_UNAVAILABLE``) or, outside CI, when it is
 absent. Screenshots of three pages are written to ``PMPC_SITE_SCREENSHOTS`` (a folder) when
-that variable is set. ``PMPC_SITE_CACHE`` reuses a cache folder between sessions.
+that variable is set. ``PMPC_SITE_CACHE`` reuses a cache folder between sessions. The build
+runs in a background process from the end of collection (``tests/conftest.py``).
 """
 
 from __future__ import annotations
@@ -49,11 +50,15 @@ def _require(module: str):
 
 
 @pytest.fixture(scope="session")
-def site(tmp_path_factory):
-    """Path of the built site (one build per session)."""
+def site(tmp_path_factory, background_site):
+    """Path of the built site (one build per session; started at collection, see conftest)."""
     _require("sphinx")
     from pmpc_edu.site import build_site
 
+    if background_site is not None:
+        out = background_site()
+        assert (out / "index.html").is_file()
+        return out
     out = tmp_path_factory.mktemp("site")
     cache = os.environ.get("PMPC_SITE_CACHE") or tmp_path_factory.mktemp("site_cache")
     index = build_site(out, source=ROOT, cache=cache, quiet=True)
