@@ -11,7 +11,9 @@ For each horizon N (the ``paper`` scenario with ``mpc.N = N``) three measurement
    persistent solver's ``solve()`` alone), and the largest difference of the two plans;
 2. **control steps** - the same loop with one path only: ``fast_step_ms``, ``cvxpy_step_ms``
    (wall time of ``ProbabilisticNMPC.step``: linearisation, covariance, margins and solves);
-3. **deterministic NLP** - obstacle-free, no tightening (the NLP of :mod:`pmpc_edu.nlp`): along
+3. **deterministic NLP** - obstacle-free, no tightening (the NLP of :mod:`pmpc_edu.nlp`), and
+   so no covariance propagated either (:data:`DETERMINISTIC`: CasADi's NLP has none to
+   compute; the estimator and the disturbance observer stay): along
    a closed loop of the converged SQP (``tol=1e-6``), the same (x_hat, F_prev, d_hat, t) are
    given to an RTI controller (one SQP iteration), to CasADi+IPOPT and to CasADi+fatrop
    (warm-started from their shifted previous solution; wall time around ``solve``). The gaps
@@ -54,11 +56,16 @@ from .mpc.backends import (
     QPSolution,
     make_backend,
 )
+from .mpc.formulation import Formulation
 from .outputs import check_output_file, write_text_atomic
 from .scenarios import load
 from .simulate import package_versions, simulate
 from .tightening import NoTightening
 from .validation import check_int, check_limited, check_seed, limit
+
+#: The deterministic NLP's formulation (item 3): no tightening and no covariance terms (nothing
+#: would use them), with the estimate and the disturbance observer of the probabilistic one.
+DETERMINISTIC = Formulation(tightening=NoTightening(), covariance=False)
 
 __all__ = ["run_bench", "time_steps", "RecordingController", "add_parser", "run_cli",
            "format_table", "parse_horizons", "parse_backends", "default_backends"]
@@ -327,7 +334,7 @@ class _Compared(ProbabilisticNMPC):
 
     def __init__(self, sc, rti, casadi: bool, backends=()):
         # both on the fast path; converged with the second-order subproblem
-        super().__init__(sc, NoTightening(), max_iter=50, second_order=True)
+        super().__init__(sc, formulation=DETERMINISTIC, max_iter=50, second_order=True)
         self.rti = rti
         self.solvers, self.skipped = (_casadi_solvers(self) if casadi
                                       else ({}, {"casadi": "not requested"}))
@@ -336,8 +343,8 @@ class _Compared(ProbabilisticNMPC):
                                     *self.solvers,
                                     *[f"{n}_cpu" for n in self.solvers])}
         self.followers = _Followers(
-            lambda backend: ProbabilisticNMPC(sc, NoTightening(), max_iter=50, backend=backend,
-                                              second_order=True),
+            lambda backend: ProbabilisticNMPC(sc, formulation=DETERMINISTIC, max_iter=50,
+                                              backend=backend, second_order=True),
             backends)
 
     def step(self, x_hat, P_hat=None, d_hat=None, t=0.0):
@@ -364,7 +371,8 @@ def _deterministic(sc, steps, seed, casadi: bool, backends=()) -> dict:
     """Converged SQP, RTI, IPOPT and fatrop at the same states (item 3), and the converged SQP
     of every backend there (item 4)."""
     sc = sc.replace(obstacles=(), mpc=dataclasses.replace(sc.mpc, tol=1e-6))
-    conv = _Compared(sc, ProbabilisticNMPC(sc, NoTightening(), max_iter=1), casadi, backends)
+    conv = _Compared(sc, ProbabilisticNMPC(sc, formulation=DETERMINISTIC, max_iter=1), casadi,
+                     backends)
     simulate(sc, conv, seed, T_sim=(steps + 1) * sc.mpc.Ts, progress=False)
     out_backends = {}
     for name in conv.followers.ctrls:

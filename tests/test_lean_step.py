@@ -324,3 +324,35 @@ def test_parameter_vector_equals_cvxpys_flattening():
     b.value = None
     with pytest.raises(ValueError, match="has no value"):
         fast.parameter_vector()
+
+
+def _block_tridiagonal(D, E):
+    n, b = D.shape[0], D.shape[1]
+    M = np.zeros((n * b, n * b))
+    for k in range(n):
+        M[k * b:(k + 1) * b, k * b:(k + 1) * b] = D[k]
+        if k < n - 1:
+            M[(k + 1) * b:(k + 2) * b, k * b:(k + 1) * b] = E[k]
+            M[k * b:(k + 1) * b, (k + 1) * b:(k + 2) * b] = E[k].T
+    return M
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_block_cholesky_factors_the_assembled_matrix(seed):
+    from pmpc_edu.mpc.stages import _block_cholesky
+
+    rng = np.random.default_rng(seed)
+    n, b = 9, 10
+    G = rng.normal(size=(n * b, n * b))
+    band = np.abs(np.subtract.outer(np.arange(n * b) // b, np.arange(n * b) // b)) <= 1
+    M = np.where(band, G @ G.T / (n * b), 0.0)  # block tridiagonal, symmetric
+    M += (abs(np.linalg.eigvalsh(M).min()) + 0.1) * np.eye(n * b)  # and positive definite
+    D = np.array([M[k * b:(k + 1) * b, k * b:(k + 1) * b] for k in range(n)])
+    E = np.array([M[(k + 1) * b:(k + 2) * b, k * b:(k + 1) * b] for k in range(n - 1)])
+    L_d, L_o = _block_cholesky(D, E)
+    L = np.tril(_block_tridiagonal(L_d, L_o))  # lower block-bidiagonal factor
+    np.testing.assert_allclose(L @ L.T, M, atol=1e-12 * np.abs(M).max())
+    np.testing.assert_allclose(L, np.linalg.cholesky(M), atol=1e-10)
+    D_bad = D.copy()
+    D_bad[n // 2] -= 50.0 * np.eye(b)  # not positive definite any more
+    assert _block_cholesky(D_bad, E) == (None, None)

@@ -322,8 +322,19 @@ class PIQPPath(QPPath):
     DEFAULTS = {"eps_abs": 1e-8, "eps_rel": 1e-9}
 
     def _data(self, P_vals, A_vals):
-        A_eq, A_in = self.split_A(A_vals)
-        return sp.csc_matrix(self.full_P(P_vals)), sp.csc_matrix(A_eq), sp.csc_matrix(A_in)
+        """(P, A_eq, A_in) as CSC matrices of the fixed patterns: built once per compilation,
+        then only their values are overwritten (PIQP copies them at ``setup``/``update``)."""
+        parts = ((self._P_full, P_vals[self._P_full_idx]), (self._A_eq, A_vals[self._A_eq_idx]),
+                 (self._A_in, A_vals[self._A_in_idx]))
+        mats = getattr(self, "_mats", None)
+        if mats is None or mats[0] is not self._P_full:  # new (or re-)compilation
+            self._mats = (self._P_full,) + tuple(
+                sp.csc_matrix((vals, M.indices.copy(), M.indptr.copy()), shape=M.shape)
+                for M, vals in parts)
+            return self._mats[1:]
+        for M, (_, vals) in zip(mats[1:], parts, strict=True):
+            M.data[:] = vals
+        return mats[1:]
 
     def _setup(self, P_vals, q, A_vals, b) -> None:
         import piqp

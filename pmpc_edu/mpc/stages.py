@@ -29,6 +29,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dtrtri as _trtri
 
 from .. import obstacles as obs
 from ..covariance import (
@@ -561,18 +563,25 @@ def lagrangian_factor(lin: Linearisation, lam, Q, R, P_f, d_hat, p, Ts: float, a
 
 def _block_cholesky(D, E):
     """Cholesky factor of the block-tridiagonal matrix with diagonal blocks D and sub-diagonal
-    blocks E (E[k] below D[k]); (None, None) when it is not positive definite."""
+    blocks E (E[k] below D[k]); (None, None) when it is not positive definite.
+
+    Block by block: :math:`L_{kk}L_{kk}^T = D_k - L_{k,k-1}L_{k,k-1}^T` and
+    :math:`L_{k+1,k} = E_kL_{kk}^{-T}`, with LAPACK's ``dpotrf`` and ``dtrtri`` (the inverse of
+    the triangular factor) called directly: numpy's wrappers cost more than the 10 x 10
+    factorisations themselves, and the triangular *solves* (``dtrtrs``, ``numpy.linalg.solve``)
+    wake OpenBLAS's worker threads, which then spin on the other core."""
     n = D.shape[0]
     L_d, L_o = np.zeros_like(D), np.zeros_like(E)
     prev = None
     for k in range(n):
         S = D[k] if prev is None else D[k] - prev @ prev.T
-        try:
-            L_d[k] = np.linalg.cholesky(S)
-        except np.linalg.LinAlgError:
+        L, info = _potrf(S, lower=1, clean=1)
+        if info != 0:
             return None, None
-        if k < n - 1:  # L_{k+1,k} = E_k L_kk^{-T}
-            prev = L_o[k] = np.linalg.solve(L_d[k], E[k].T).T
+        L_d[k] = L
+        if k < n - 1:
+            L_inv, info = _trtri(L, lower=1)
+            prev = L_o[k] = E[k] @ L_inv.T
     return L_d, L_o
 
 
