@@ -198,7 +198,12 @@ class QPPath(PersistentPath):
 
 class OSQPPath(QPPath):
     """OSQP (operator splitting; osqp >= 1.0): ``setup`` once, then ``update(q=, l=, u=, Px=,
-    Ax=)`` and ``warm_start(x=, y=)`` from the previous solution.
+    Ax=)`` and ``warm_start(x=0, y=)``: the primal start is the nominal plan itself (zero step:
+    the variables are deviations from the nominal, which is the shifted previous plan at a new
+    sample and the last accepted iterate within one), the dual start the previous solution's
+    multipliers. Measured at N = 20 on the paper scenario: the converged SQP's QPs take 75 OSQP
+    iterations (median; 250 warm-started from the previous step itself, 375 cold), the
+    real-time iteration's 175 either way.
 
     Defaults: eps_abs = eps_rel = 1e-5 with solution polishing and max_iter = 40000. Measured on
     the fixture scenarios: OSQP's own 1e-3 leaves plans up to 0.4 N off; with 1e-6 and 10000
@@ -232,7 +237,7 @@ class OSQPPath(QPPath):
         lo, up = self._bounds(b)
         self._solver.update(q=q, l=lo, u=up, Px=P_vals, Ax=A_vals)
         if self._warm is not None:
-            self._solver.warm_start(x=self._warm[0], y=self._warm[1])
+            self._solver.warm_start(x=np.zeros(self._map.n), y=self._warm[1])
 
     def _run(self):
         from cvxpy.reductions.solvers.qp_solvers.osqp_qpif import OSQP
