@@ -256,8 +256,8 @@ class DAQPPath(QPPath):
 
     Dense: every change of A or P refactors an n x n problem (O(n^3)); problems with more than
     ``settings["max_variables"]`` variables (default 400) are refused when binding, with the
-    measured reason (the full-space subproblem of the paper scenario at N = 20 has 850
-    variables and an update of A costs ~0.3 s there).
+    measured reason (the subproblem keeps the states as variables: the paper scenario's has
+    570 variables at N = 20; an update of A at 850 variables, an earlier form, took ~0.3 s).
     """
 
     name, module = "daqp", "daqp"
