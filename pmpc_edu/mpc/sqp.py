@@ -44,7 +44,7 @@ from ..validation import ScenarioWarning, as_array, check_finite, check_int, che
 from . import fallback, stages
 from .backends import QPBackend, QPSolution, make_backend
 from .formulation import Formulation
-from .result import ObstacleRows, StepResult
+from .result import StepResult
 from .subproblem import Subproblem
 
 __all__ = ["SQPController", "StepResult"]
@@ -511,44 +511,7 @@ class SQPController:
             step_norms=list(step_norms), timings=dict(clock.parts),
             clarabel_status=None if out is None else out.solver_status,
             terminal_slack=slack, tightening_infeasible=bool(at.bounds.infeasible),
-            kkt_residual=kkt, obstacle_rows=_obstacle_rows(
+            kkt_residual=kkt, obstacle_rows=stages.obstacle_rows(
                 X, at.unc.Sigma_x, len(self.obstacles), ctx.activation, at.terms,
-                self.formulation.obstacles, imposed=not is_fallback),
+                self.formulation.obstacles, BINDING_TOL, imposed=not is_fallback),
         )
-
-
-def _obstacle_rows(X, Sigma_x, n_o: int, activation, terms, form,
-                   imposed=True) -> ObstacleRows | None:
-    """The rows of the ``n_o`` obstacles at stages 1..N of a plan X (N+1, 6) under the terms it
-    was solved with (:class:`~pmpc_edu.mpc.result.ObstacleRows`; Sigma_x (N+1, 6, 6));
-    ``imposed`` False for a fallback plan."""
-    N = X.shape[0] - 1
-    if not n_o:
-        return None
-    kind = {"halfplane": "position", "chance": "position", "vo_cone": "velocity"}.get(form,
-                                                                                     "none")
-    has = np.zeros((n_o, N), bool)
-    normal, centre = np.zeros((n_o, N, 2)), np.zeros((n_o, N, 2))
-    bound, margin, slack, sigma = (np.zeros((n_o, N)) for _ in range(4))
-    for o in range(n_o):
-        if kind == "none" or not activation.active[o] or terms.centres[o] is None:
-            continue
-        centre[o] = terms.centres[o]
-        if kind == "position":
-            n = np.stack([terms.n_x[o], terms.n_y[o]], axis=1)
-            if form == "chance":
-                margin[o] = terms.margins[o]
-            lhs = np.sum(n * X[1:, :2], axis=1)
-            sigma[o] = terms.sds[o]  # computed with the terms, along the same normals
-            has[o] = True
-        else:
-            n = terms.cone_normals[o]
-            w = np.stack([terms.a_psi[o], terms.a_u[o], terms.a_v[o]], axis=1)
-            S, lhs = Sigma_x[1:, 2:5, 2:5], np.sum(w * X[1:, 2:5], axis=1)
-            sigma[o] = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", w, S, w), 0.0))
-            has[o] = np.any(n != 0.0, axis=1)  # a released stage has a zero row
-        normal[o] = n
-        bound[o] = terms.g[o] - margin[o]
-        slack[o] = np.where(has[o], lhs - terms.g[o], 0.0)
-    binding = has & (np.abs(slack) <= BINDING_TOL) & bool(imposed)
-    return ObstacleRows(kind, has, normal, bound, margin, slack, binding, centre, sigma)

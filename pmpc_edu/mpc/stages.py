@@ -12,7 +12,8 @@ One SQP iteration of the controller (:class:`~pmpc_edu.mpc.sqp.SQPController`) i
    and the tightened bounds (:eq:`eq-tightened-input`, :eq:`eq-tightened-state`),
    :class:`Bounds`;
 5. :func:`activate_obstacles` (once per control step) and :func:`obstacle_terms` — the
-   velocity-obstacle test and the linearised obstacle terms, :class:`ObstacleTerms`;
+   velocity-obstacle test and the linearised obstacle terms, :class:`ObstacleTerms` (and, for
+   the step's record, :func:`obstacle_rows`: where the plan stands against each row);
 6. :func:`lagrangian_factor` (second-order subproblem only) — the Hessian of the Lagrangian at
    the QP's multipliers (the dynamics' curvature included) as a block-bidiagonal factor;
 
@@ -43,6 +44,7 @@ from ..discretize import affine_term, augment, rk4_hessian, rk4_linearise, rk4_r
 from ..model import inertial_velocity
 from ..params import NF, NX
 from ..reference import wrap_angle
+from .result import ObstacleRows
 
 __all__ = [
     "Reference",
@@ -60,6 +62,7 @@ __all__ = [
     "tighten",
     "activate_obstacles",
     "obstacle_terms",
+    "obstacle_rows",
     "lagrangian_factor",
     "plan_cost",
     "constraint_penalty",
@@ -456,6 +459,47 @@ def obstacle_terms(X_bar, obstacles, activation: Activation, form: str, Sigma_x,
         return ObstacleTerms(n_x, n_y, g, tuple(centres), tuple(margins), a[0], a[1], a[2],
                              tuple(normals))
     return ObstacleTerms(n_x, n_y, g, tuple(centres), tuple(margins), sds=tuple(sds))
+
+
+def obstacle_rows(X, Sigma_x, n_o: int, activation, terms, form, tol: float,
+                  imposed=True) -> ObstacleRows | None:
+    """The record of the ``n_o`` obstacles' rows at stages 1..N of a plan X (N+1, 6) under the
+    terms it was solved with (:class:`~pmpc_edu.mpc.result.ObstacleRows`: normal, bound,
+    margin, slack, binding, predicted centre and sd; the statistics :eq:`eq-obstacle-violation`
+    and :eq:`eq-obstacle-violation-stage` read it). Sigma_x (N+1, 6, 6) is the plan's state
+    covariance; a row binds when the plan lies within ``tol`` of its bound (the statistics'
+    ``metrics.BINDING_TOL``); ``imposed`` is False for a fallback plan (no row was imposed on
+    it)."""
+    N = X.shape[0] - 1
+    if not n_o:
+        return None
+    kind = {"halfplane": "position", "chance": "position", "vo_cone": "velocity"}.get(form,
+                                                                                     "none")
+    has = np.zeros((n_o, N), bool)
+    normal, centre = np.zeros((n_o, N, 2)), np.zeros((n_o, N, 2))
+    bound, margin, slack, sigma = (np.zeros((n_o, N)) for _ in range(4))
+    for o in range(n_o):
+        if kind == "none" or not activation.active[o] or terms.centres[o] is None:
+            continue
+        centre[o] = terms.centres[o]
+        if kind == "position":
+            n = np.stack([terms.n_x[o], terms.n_y[o]], axis=1)
+            if form == "chance":
+                margin[o] = terms.margins[o]
+            lhs = np.sum(n * X[1:, :2], axis=1)
+            sigma[o] = terms.sds[o]  # computed with the terms, along the same normals
+            has[o] = True
+        else:
+            n = terms.cone_normals[o]
+            w = np.stack([terms.a_psi[o], terms.a_u[o], terms.a_v[o]], axis=1)
+            S, lhs = Sigma_x[1:, 2:5, 2:5], np.sum(w * X[1:, 2:5], axis=1)
+            sigma[o] = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", w, S, w), 0.0))
+            has[o] = np.any(n != 0.0, axis=1)  # a released stage has a zero row
+        normal[o] = n
+        bound[o] = terms.g[o] - margin[o]
+        slack[o] = np.where(has[o], lhs - terms.g[o], 0.0)
+    binding = has & (np.abs(slack) <= tol) & bool(imposed)
+    return ObstacleRows(kind, has, normal, bound, margin, slack, binding, centre, sigma)
 
 
 def lagrangian_factor(lin: Linearisation, lam, Q, R, P_f, d_hat, p, Ts: float, active=None):
