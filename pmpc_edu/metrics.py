@@ -63,6 +63,7 @@ __all__ = [
     "obstacle_stage1_counts",
     "obstacle_stage_records",
     "obstacle_stage_counts",
+    "tracking_nees",
     "BINDING_TOL",
     "BURN_IN",
 ]
@@ -646,3 +647,36 @@ def obstacle_stage_counts(result, scenario, burn_in: float = 0.0,
             "z_n": per_stage(zl), "z_sum": per_stage(zl, z, float),
             "z_sumsq": per_stage(zl, z**2, float),
             "burn_in_s": burn_in, "binding_tol": float(tol)}
+
+
+def tracking_nees(result, scenario) -> np.ndarray:
+    r"""Normalised estimation error squared of the in-loop obstacle tracker, per step and
+    obstacle (n, n_o): :math:`e^TP^{-1}e` with :math:`e = \hat z - z` the error of the tracked
+    (position, velocity) against the obstacle's true constant-velocity motion, P the tracker's
+    covariance (:eq:`eq-cv-tracker`). For a consistent tracker its mean is 4, the dimension
+    (Bar-Shalom et al. 2001); the first step of a track (velocity not yet observed) is NaN.
+
+    Raises
+    ------
+    ValueError
+        When the run did not track its obstacles (no ``[obstacle_noise]``, or a result saved
+        before the tracker was recorded).
+    """
+    if result.obs_track is None or result.obs_track_cov is None:
+        raise ValueError("tracking_nees needs a run with noisy obstacle measurements "
+                         "([obstacle_noise]): this result records no tracker estimates")
+    n, n_o = result.obs_track.shape[:2]
+    if n_o != len(scenario.obstacles):
+        raise ValueError(f"the result tracks {n_o} obstacles, the scenario has "
+                         f"{len(scenario.obstacles)}: pass the scenario it was run with")
+    t = np.asarray(result.t[:n], float)
+    truth = np.zeros((n, n_o, 4))
+    for o, ob in enumerate(scenario.obstacles):
+        truth[:, o, :2] = ob.position_at(t)
+        truth[:, o, 2:] = ob.velocity
+    e = result.obs_track - truth
+    nees = np.full((n, n_o), np.nan)
+    if n > 1:
+        nees[1:] = np.einsum("koi,koi->ko", e[1:],
+                             np.linalg.solve(result.obs_track_cov[1:], e[1:, ..., None])[..., 0])
+    return nees

@@ -34,7 +34,7 @@ from .estimation import EKF, DisturbanceObserver, JointEKF, ObstacleTracker
 from .mpc.sqp import SQPController
 from .outputs import Outputs, check_output_file
 from .params import NF, NX
-from .validation import ScenarioWarning, check_seed, number_of_steps
+from .validation import ScenarioWarning, check_psd_stack, check_seed, number_of_steps
 
 __all__ = ["SimResult", "simulate", "noise_realisation", "obstacle_measurement_noise",
            "number_of_steps", "package_versions"]
@@ -141,6 +141,11 @@ class SimResult:
                                 (:class:`~pmpc_edu.mpc.result.ObstacleRows`: has a row, unit
                                 normal, nominal bound, margin, slack, binding, predicted centre,
                                 predicted sd); ``meta["obstacle_rows"]`` is their kind
+    obs_track : (n, n_o, 4) array  with noisy obstacle measurements (``[obstacle_noise]``):
+                                the tracker's estimate of each obstacle at the step's time,
+                                (p_N, p_E, v_N, v_E), which the controller planned with
+    obs_track_cov : (n, n_o, 4, 4) array
+                                its covariance (:eq:`eq-cv-tracker`; None without tracking)
 
     The stage-1 arrays are None for results saved before they were recorded (the obstacle
     ones also without obstacles).
@@ -176,6 +181,8 @@ class SimResult:
     obs_binding: np.ndarray | None = None
     obs_centre: np.ndarray | None = None
     obs_sigma: np.ndarray | None = None
+    obs_track: np.ndarray | None = None
+    obs_track_cov: np.ndarray | None = None
 
     _ARRAYS = ("t", "x", "y", "x_hat", "P_hat_diag", "d_hat", "d", "F", "ref", "margins_u",
                "margins_x", "solve_time", "wall_time", "iterations", "fallback")
@@ -184,6 +191,8 @@ class SimResult:
     _OBSTACLE_ROWS = {"obs_has_row": "has_row", "obs_normal": "normal", "obs_bound": "bound",
                   "obs_margin": "margin", "obs_slack": "slack", "obs_binding": "binding",
                   "obs_centre": "centre", "obs_sigma": "sigma"}
+    #: The obstacle tracker's estimates per step (with ``[obstacle_noise]`` only).
+    _TRACK = ("obs_track", "obs_track_cov")
 
     @property
     def label(self) -> str:
@@ -214,7 +223,7 @@ class SimResult:
             with Outputs() as out:
                 return self.save(path, outputs=out)
         with outputs.path(npz).open("wb") as fh:
-            keys = self._ARRAYS + self._STAGE1 + tuple(self._OBSTACLE_ROWS)
+            keys = self._ARRAYS + self._STAGE1 + tuple(self._OBSTACLE_ROWS) + self._TRACK
             np.savez_compressed(fh, **{k: getattr(self, k) for k in keys
                                        if getattr(self, k) is not None})
         meta = {"meta": self.meta, "status": list(self.status)}
@@ -233,7 +242,8 @@ class SimResult:
             length is not the number of steps.
         """
         npz, js = cls.paths(path)
-        arrays = _read_arrays(npz, cls._ARRAYS, optional=cls._STAGE1 + tuple(cls._OBSTACLE_ROWS))
+        arrays = _read_arrays(npz, cls._ARRAYS,
+                              optional=cls._STAGE1 + tuple(cls._OBSTACLE_ROWS) + cls._TRACK)
         try:
             extra = json.loads(js.read_text())
         except OSError as exc:
@@ -245,6 +255,7 @@ class SimResult:
         status, meta = extra["status"], extra["meta"]
         n = _check_arrays(npz, arrays)
         _check_obstacle_rows(npz, arrays, n, tuple(cls._OBSTACLE_ROWS))
+        _check_track(npz, arrays, n)
         if not isinstance(meta, dict):
             raise ValueError(f"{js}: 'meta' must be an object")
         if not isinstance(status, list) or not all(isinstance(s, str) for s in status):
@@ -331,6 +342,27 @@ def _check_obstacle_rows(npz: Path, arrays: dict, n: int, keys) -> None:
                 raise ValueError(f"{npz}: array {k!r} has dtype {arr.dtype}, expected bool")
         elif arr.dtype.kind not in "fiu" or not np.all(np.isfinite(arr)):
             raise ValueError(f"{npz}: array {k!r} must hold finite floats")
+
+
+def _check_track(npz: Path, arrays: dict, n: int) -> None:
+    """The tracker arrays: both or neither, (n, n_o, 4) and (n, n_o, 4, 4), finite, each
+    covariance symmetric positive semidefinite."""
+    present = [k for k in SimResult._TRACK if k in arrays]
+    if not present:
+        return
+    if len(present) == 1:
+        other = next(k for k in SimResult._TRACK if k not in arrays)
+        raise ValueError(f"{npz}: has {present[0]!r} but not {other!r} (they come together)")
+    mean, cov = arrays["obs_track"], arrays["obs_track_cov"]
+    n_o = mean.shape[1] if mean.ndim == 3 else None
+    for k, arr, want in (("obs_track", mean, (n, n_o, 4)), ("obs_track_cov", cov, (n, n_o, 4, 4))):
+        if n_o is None or arr.shape != want:
+            raise ValueError(f"{npz}: array {k!r} must have shape (n, n_o, 4"
+                             f"{', 4' if len(want) == 4 else ''}) with n = {n} steps, got "
+                             f"{arr.shape}")
+        if arr.dtype.kind not in "fiu" or not np.all(np.isfinite(arr)):
+            raise ValueError(f"{npz}: array {k!r} must hold finite floats")
+    check_psd_stack(f"{npz}: obs_track_cov", cov.reshape(-1, 4, 4), 4)
 
 
 def _jsonable(obj):
@@ -427,6 +459,8 @@ def simulate(scenario, controller: SQPController, seed=0, *, T_sim: float | None
     obs1 = ({k: np.zeros((n, n_o, N, 2) if k in ("obs_normal", "obs_centre") else (n, n_o, N),
                          bool if k in ("obs_has_row", "obs_binding") else float)
              for k in SimResult._OBSTACLE_ROWS} if n_o else {})
+    track = ({"obs_track": np.zeros((n, n_o, 4)), "obs_track_cov": np.zeros((n, n_o, 4, 4))}
+             if tracker is not None else {})
     row_kind = None
     solve_time, wall_time = np.zeros(n), np.zeros(n)
     iterations, fallback, status = np.zeros(n, int), np.zeros(n, bool), []
@@ -450,6 +484,8 @@ def simulate(scenario, controller: SQPController, seed=0, *, T_sim: float | None
                 if tracker is not None:  # noisy obstacle positions -> tracked means, covariances
                     z = np.array([ob.position_at(t) for ob in scenario.obstacles]) + e_obs[k]
                     controller.set_obstacles(tracker.update(t, z))
+                    track["obs_track"][k] = np.array(tracker.z)
+                    track["obs_track_cov"][k] = np.array(tracker.P)
                 res = controller.step(x_hat, P_hat, d_hat if (dob is not None or joint) else None,
                                       t)
                 x_next = rk4_step(x[k], res.F, d[k], p, Ts, substeps=scenario.plant_substeps)
@@ -486,6 +522,7 @@ def simulate(scenario, controller: SQPController, seed=0, *, T_sim: float | None
         iterations, fallback = iterations[:n], fallback[:n]
         stage1 = {key: val[:n] for key, val in stage1.items()}
         obs1 = {key: val[:n] for key, val in obs1.items()}
+        track = {key: val[:n] for key, val in track.items()}
     y[n] = x[n] + v[n]
     t_grid = Ts * np.arange(n + 1)
     meta = {
@@ -512,7 +549,7 @@ def simulate(scenario, controller: SQPController, seed=0, *, T_sim: float | None
         d_hat=rec["d_hat"], d=d, F=rec["F"], ref=np.asarray(scenario.reference(t_grid)),
         margins_u=rec["margins_u"], margins_x=margins_x, solve_time=solve_time,
         wall_time=wall_time, iterations=iterations, fallback=fallback, status=status, meta=meta,
-        **stage1, **obs1,
+        **stage1, **obs1, **track,
     )
 
 
