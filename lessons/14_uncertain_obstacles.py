@@ -477,11 +477,13 @@ plots.show()
 # simply the same pass further off: at a dead-centre crossing it can change which way round
 # the vessel goes.
 #
-# **The tracker inside the loop.** `SimResult` keeps the vessel's history; the tracker's
-# estimates are rebuilt exactly from the run's recorded seed (`res.meta["seed"]`) with
-# `simulate.obstacle_measurement_noise`, the same draws the loop used. Its error against the
-# true obstacle, normalised by its covariance (NEES, 4 degrees of freedom), and the position
-# error against ±3σ:
+# **The tracker inside the loop.** `SimResult` records the tracker's estimate and covariance at
+# every step (`res.obs_track`, `res.obs_track_cov`: $(p_N, p_E, v_N, v_E)$ per obstacle). To
+# see that nothing is hidden, rebuild them from the run's recorded seed (`res.meta["seed"]`)
+# with `simulate.obstacle_measurement_noise`, the same draws the loop used, and a tracker of
+# your own — they must agree with the record. Then the error against the true obstacle,
+# normalised by the covariance (NEES, 4 degrees of freedom; `metrics.tracking_nees` computes it
+# from the record), and the position error against ±3σ:
 
 # %%
 res = runs["chance"]
@@ -496,6 +498,9 @@ for k in range(n_k):
     e = np.r_[est.position - moving.position_at(t_k), est.velocity - moving.velocity]
     P_k = np.block([[est.position_cov, est.cross_cov], [est.cross_cov.T, est.velocity_cov]])
     nees_loop[k], err_x[k], sd_x[k] = e @ np.linalg.solve(P_k, e), e[0], np.sqrt(P_k[0, 0])
+    np.testing.assert_allclose(res.obs_track[k, 0], np.r_[est.position, est.velocity],
+                               atol=1e-9)  # the replay is the record
+np.testing.assert_allclose(metrics.tracking_nees(res, noisy)[1:, 0], nees_loop[1:], rtol=1e-6)
 chi2_99 = stats.chi2.ppf(0.99, 4)
 inside = np.mean(nees_loop < chi2_99)
 print(f"closed loop: mean NEES {nees_loop.mean():.2f} (4 if consistent), {100 * inside:.1f}% of "
