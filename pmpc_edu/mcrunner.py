@@ -311,19 +311,22 @@ def _run_dask(fn, tasks, workers, scheduler, done) -> None:
             futures = [client.submit(fn, *args, key=f"pmpc-run-{tag}-{i}", pure=False)
                        for i, args in enumerate(tasks)]
             index = {f.key: i for i, f in enumerate(futures)}
-            # Results are gathered on the client's event-loop thread (``with_results``), so the
-            # main thread only ever waits on a condition here: a Ctrl-C then lands in our code,
-            # not inside ``distributed.utils.sync``, whose cancel callback fails with a NameError
-            # (and prints a traceback) when interrupted before its coroutine has started.
-            for fut, result in as_completed(futures, loop=client.loop, with_results=True,
-                                            raise_errors=False):
-                if fut.status == "error":  # (type, exception, traceback): a failed or lost run
-                    result = result[1]
-                done(index[fut.key], result)
+            # The main thread waits on a condition in ``as_completed``; fetching a result goes
+            # through ``distributed.utils.sync``, whose cancel callback fails with a NameError
+            # (printed with a traceback) when a Ctrl-C lands before its coroutine has started,
+            # so an interrupt that arrives during the fetch is held until the run is recorded.
+            with _HeldInterrupts() as held:
+                for fut in as_completed(futures, loop=client.loop):
+                    with held():  # (the fetched run is kept before a held interrupt)
+                        try:
+                            result = fut.result()
+                        except Exception as exc:  # noqa: BLE001 - a failed or lost run
+                            result = exc
+                        done(index[fut.key], result)
         except BaseException:
             # We stop the workers on purpose: the scheduler and the client then log the broken
             # connections as errors with tracebacks. Silence them until the cluster is closed.
-            teardown.enter_context(_silenced_loggers("distributed", "tornado"))
+            teardown.enter_context(_silenced_loggers("distributed", "tornado"))  # and children
             with contextlib.suppress(Exception):
                 client.cancel(futures)
             if cluster is not None:  # our own workers: stop the running runs now, not in 4 s
@@ -338,11 +341,15 @@ def _run_dask(fn, tasks, workers, scheduler, done) -> None:
 
 
 @contextlib.contextmanager
-def _silenced_loggers(*names):
-    """Raise the named loggers above CRITICAL for the block; restore their levels after."""
+def _silenced_loggers(*prefixes):
+    """Raise every logger named ``prefix`` or ``prefix.*`` above CRITICAL for the block (the
+    children each have a level of their own, e.g. ``distributed.client``,
+    ``tornado.application``); restore their levels after."""
     import logging
 
-    loggers = [logging.getLogger(n) for n in names]
+    names = [n for n in list(logging.root.manager.loggerDict)
+             if any(n == p or n.startswith(p + ".") for p in prefixes)]
+    loggers = [logging.getLogger(n) for n in sorted(set(names) | set(prefixes))]
     levels = [lg.level for lg in loggers]
     for lg in loggers:
         lg.setLevel(logging.CRITICAL + 1)
@@ -351,6 +358,49 @@ def _silenced_loggers(*names):
     finally:
         for lg, level in zip(loggers, levels, strict=True):
             lg.setLevel(level)
+
+
+class _HeldInterrupts:
+    """In the main thread, wrap the SIGINT and SIGTERM handlers that raise (Python's default
+    for SIGINT, :func:`sigterm_as_interrupt`'s for SIGTERM) so that a signal arriving inside a
+    ``held()`` block is raised when the block ends instead; outside the blocks, and in other
+    threads, nothing changes. The handlers are restored on exit."""
+
+    def __init__(self):
+        self._old, self._inside, self._pending = {}, False, None
+
+    def __enter__(self):
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                old = signal.getsignal(sig)
+                if callable(old):
+                    self._old[sig] = old
+                    signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        return False
+
+    def _handler(self, signum, frame):
+        if self._inside:
+            self._pending = (signum, frame)
+        else:
+            self._old[signum](signum, frame)
+
+    @contextlib.contextmanager
+    def __call__(self):
+        self._inside = True
+        try:
+            yield
+        finally:
+            self._inside = False
+            pending, self._pending = self._pending, None
+            if pending is not None:
+                self._old[pending[0]](*pending)
 
 
 def _terminate_local_workers(cluster) -> None:

@@ -362,7 +362,8 @@ def _check_track(npz: Path, arrays: dict, n: int) -> None:
                              f"{arr.shape}")
         if arr.dtype.kind not in "fiu" or not np.all(np.isfinite(arr)):
             raise ValueError(f"{npz}: array {k!r} must hold finite floats")
-    check_psd_stack(f"{npz}: obs_track_cov", cov.reshape(-1, 4, 4), 4)
+    for k in range(n):  # named [step][obstacle]
+        check_psd_stack(f"{npz}: obs_track_cov[{k}]", cov[k], 4)
 
 
 def _jsonable(obj):

@@ -42,7 +42,9 @@ def pytest_collection_finish(session):
             or importlib.util.find_spec("sphinx") is None or not _wants_site(session.items)):
         return  # no build, or the fixture builds (or skips) in the foreground
     tmp = Path(tempfile.mkdtemp(prefix="pmpc-site-"))
-    cache = os.environ.get("PMPC_SITE_CACHE") or str(tmp / "cache")
+    # (the build runs in the temporary folder: a relative cache is taken from here, as the
+    # foreground build in the fixture takes it)
+    cache = os.path.abspath(os.environ.get("PMPC_SITE_CACHE") or str(tmp / "cache"))
     log = open(tmp / "build.log", "w")  # noqa: SIM115 - closed when the build is collected
     proc = subprocess.Popen([sys.executable, "-c", _SCRIPT, str(tmp / "out"), str(ROOT), cache],
                             stdout=log, stderr=subprocess.STDOUT, cwd=tmp)

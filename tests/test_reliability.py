@@ -405,6 +405,25 @@ def test_local_cluster_gives_the_same_rows_as_jobs_1(reference_study):
     assert _rows(two) == _rows(doc)
 
 
+@pytest.mark.skipif(signal.getsignal(signal.SIGINT) is not signal.default_int_handler,
+                    reason="needs Python's own SIGINT handler")
+def test_held_interrupts_raise_when_the_block_ends():
+    steps = []
+    with mcrunner._HeldInterrupts() as held:
+        with pytest.raises(KeyboardInterrupt):
+            with held():
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)  # the handler has run by now, and held the interrupt back
+                steps.append("inside, after the signal")
+        assert steps == ["inside, after the signal"]
+        with pytest.raises(KeyboardInterrupt):  # outside a block: at once
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+            steps.append("not reached")
+    assert steps == ["inside, after the signal"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+
+
 @pytest.mark.parametrize("backend", ["pool", pytest.param("dask", marks=needs_dask)])
 def test_a_run_that_raises_reaches_on_done_as_its_exception(backend):
     got = {}

@@ -97,7 +97,7 @@ def test_the_track_is_saved_loaded_and_checked(tracked, tmp_path):
     bad["obs_track_cov"] = cov
     np.savez(tmp_path / "neg.npz", **bad)
     (tmp_path / "neg.json").write_text((tmp_path / "run.json").read_text())
-    with pytest.raises(ValueError, match=r"obs_track_cov\[2\] must be positive semidefinite"):
+    with pytest.raises(ValueError, match=r"obs_track_cov\[2\]\[0\] must be positive semidefinite"):
         SimResult.load(tmp_path / "neg")
     bad["obs_track_cov"] = arrays["obs_track_cov"][:, :, :3, :3]
     np.savez(tmp_path / "shape.npz", **bad)

@@ -11,8 +11,10 @@ arrays back to the variables. Clarabel's data read as a QP: with ``z`` equality 
           A_{1:z}\,x = b_{1:z},\quad A_{z+1:m}\,x \le b_{z+1:m}.
 
 The sparsity pattern is fixed, so each solver is set up once and its data are overwritten in
-place at every solve; it starts from the previous solution (primal and dual, where the solver
-takes a warm start). A problem with other cones (the second-order cone of the terminal set) is
+place at every solve. Where the solver takes a warm start it starts from the nominal plan
+(a zero step: the variables are deviations from the nominal) with the previous solution's
+multipliers (OSQP), or from the previous active set (DAQP); the interior point (PIQP) starts
+cold. A problem with other cones (the second-order cone of the terminal set) is
 not a QP: it is refused with a :class:`ValueError` when the solver is bound to it.
 
 The solvers' statuses map to cvxpy's names with cvxpy's own tables (``OSQP.STATUS_MAP``, ...);
