@@ -289,6 +289,13 @@ def _stop_pool(pool) -> None:
     for p in procs:
         with contextlib.suppress(Exception):
             p.join(timeout=5)
+    # Let the executor's manager thread finish closing its wake-up pipe now: at interpreter
+    # exit concurrent.futures wakes every manager thread, and in Python 3.11 that races with a
+    # thread still closing its pipe (an OSError printed as "Exception ignored ... _shutdown").
+    manager = getattr(pool, "_executor_manager_thread", None)
+    if manager is not None:
+        with contextlib.suppress(Exception):
+            manager.join(timeout=5)
 
 
 def _run_dask(fn, tasks, workers, scheduler, done) -> None:
