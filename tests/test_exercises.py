@@ -7,7 +7,6 @@ so a check that hard-coded the answer for one of them would fail for the other.
 
 from __future__ import annotations
 
-import importlib.util
 import re
 from pathlib import Path
 
@@ -16,6 +15,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from support import load_file
 
 from pmpc_edu import USVParams, discretize, exercises, model
 from pmpc_edu.exercises import EXERCISES, check, course_manoeuvre
@@ -33,9 +33,7 @@ def _load_solutions() -> dict[str, object]:
     """key "NN.k" -> the function exercise_k of lessons/solutions/NN_*.py."""
     found = {}
     for path in sorted(SOLUTIONS.glob("[0-9][0-9]_*.py")):
-        spec = importlib.util.spec_from_file_location(f"solutions_{path.stem}", path)
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
+        module = load_file(path, f"solutions_{path.stem}")
         for name in dir(module):
             match = re.fullmatch(r"exercise_(\d+)", name)
             if match:

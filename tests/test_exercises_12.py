@@ -4,12 +4,12 @@ hint, a correctly rounded number passes; and the graders' references checked ind
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import cvxpy as cp
 import numpy as np
 import pytest
+from support import load_file
 
 from pmpc_edu.exercises import EXERCISES, check, lesson12
 
@@ -18,10 +18,7 @@ SOLUTION = Path(__file__).resolve().parents[1] / "lessons" / "solutions" / "12_i
 
 @pytest.fixture(scope="module")
 def solution():
-    spec = importlib.util.spec_from_file_location("solutions_12", SOLUTION)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_file(SOLUTION, "solutions_12")
 
 
 @pytest.fixture(scope="module")

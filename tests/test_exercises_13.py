@@ -4,12 +4,12 @@ recomputed here independently (sampling, closed forms) rather than read from the
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.stats import norm
+from support import load_file
 
 from pmpc_edu.exercises import EXERCISES, check
 from pmpc_edu.exercises import lesson13 as l13
@@ -20,10 +20,7 @@ SOLUTION = (Path(__file__).resolve().parents[1] / "lessons" / "solutions"
 
 @pytest.fixture(scope="module")
 def solution():
-    spec = importlib.util.spec_from_file_location("solutions_13", SOLUTION)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_file(SOLUTION, "solutions_13")
 
 
 def test_lesson_13_registers_a_code_and_a_numeric_exercise():

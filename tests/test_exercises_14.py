@@ -3,11 +3,11 @@ its own hint, correctly rounded numbers pass, a wrong number does not."""
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 import pytest
+from support import load_file
 
 from pmpc_edu import estimation
 from pmpc_edu import obstacles as obs
@@ -19,10 +19,7 @@ SOLUTION = (Path(__file__).resolve().parents[1] / "lessons" / "solutions"
 
 @pytest.fixture(scope="module")
 def solution():
-    spec = importlib.util.spec_from_file_location("solutions_14", SOLUTION)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_file(SOLUTION, "solutions_14")
 
 
 def test_lesson_14_registers_three_exercises():

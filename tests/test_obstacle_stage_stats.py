@@ -2,7 +2,6 @@
 the realised position at step k + j beyond the stage-j row about the true obstacle, given that the
 stage-j row binds; per-stage records and counts, the Monte Carlo family and the study script."""
 
-import importlib.util
 import json
 from pathlib import Path
 from types import SimpleNamespace
@@ -10,6 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from scipy import stats
+from support import load_file
 
 from pmpc_edu import metrics, montecarlo
 from pmpc_edu.mpc.formulation import Formulation
@@ -210,11 +210,7 @@ def test_stage_one_is_the_stage1_statistic(chance_loop):
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("obstacle_montecarlo",
-                                                  ROOT / "benchmarks" / "obstacle_montecarlo.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_file(ROOT / "benchmarks" / "obstacle_montecarlo.py")
 
 
 def test_script_subset_and_merge():

@@ -2,13 +2,13 @@
 rate beyond the stage-1 row conditional on binding, and the obstacle Monte Carlo."""
 
 import dataclasses
-import importlib.util
 import json
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from support import load_file
 
 from pmpc_edu import metrics, montecarlo
 from pmpc_edu import obstacles as obs
@@ -179,11 +179,7 @@ def test_vo_cone_loop_stage1_row_binds():
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("obstacle_montecarlo",
-                                                  ROOT / "benchmarks" / "obstacle_montecarlo.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_file(ROOT / "benchmarks" / "obstacle_montecarlo.py")
 
 
 def test_obstacle_montecarlo_short_seeded(tmp_path):
