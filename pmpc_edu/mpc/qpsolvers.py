@@ -328,20 +328,22 @@ class PIQPPath(QPPath):
     name, module = "piqp", "piqp"
     DEFAULTS = {"eps_abs": 1e-8, "eps_rel": 1e-9}
 
+    def _compile(self) -> None:
+        super()._compile()
+        self._mats = None  # the data matrices of the new patterns, built at the next solve
+
     def _data(self, P_vals, A_vals):
         """(P, A_eq, A_in) as CSC matrices of the fixed patterns: built once per compilation,
         then only their values are overwritten (PIQP copies them at ``setup``/``update``)."""
         parts = ((self._P_full, P_vals[self._P_full_idx]), (self._A_eq, A_vals[self._A_eq_idx]),
                  (self._A_in, A_vals[self._A_in_idx]))
-        mats = getattr(self, "_mats", None)
-        if mats is None or mats[0] is not self._P_full:  # new (or re-)compilation
-            self._mats = (self._P_full,) + tuple(
-                sp.csc_matrix((vals, M.indices.copy(), M.indptr.copy()), shape=M.shape)
-                for M, vals in parts)
-            return self._mats[1:]
-        for M, (_, vals) in zip(mats[1:], parts, strict=True):
-            M.data[:] = vals
-        return mats[1:]
+        if self._mats is None:
+            self._mats = tuple(sp.csc_matrix((vals, M.indices.copy(), M.indptr.copy()),
+                                             shape=M.shape) for M, vals in parts)
+        else:
+            for M, (_, vals) in zip(self._mats, parts, strict=True):
+                M.data[:] = vals
+        return self._mats
 
     def _setup(self, P_vals, q, A_vals, b) -> None:
         import piqp
