@@ -28,6 +28,7 @@ LAYERS = {
     "pmpc_edu.terminal": 5,
     "pmpc_edu.scenarios": 5,
     "pmpc_edu.mpc.formulation": 5,
+    "pmpc_edu.mpc.elimination": 4,  # numpy and scipy only; the fast path builds on it
     "pmpc_edu.mpc.fastpath": 5,
     "pmpc_edu.mpc.result": 5,
     "pmpc_edu.metrics": 6,

@@ -80,7 +80,9 @@ def _close(a, b, tol=TOL):
 def test_closed_loop_matches_cvxpy_path(name, obstacles, kw):
     """Every SQP iteration of a 50-step noisy closed loop is solved by both paths on the same
     parameter values; plans, states, slacks and optimal values agree to solver tolerance and
-    the persistent solver is never rebuilt (fixed sparsity pattern)."""
+    the persistent solver is never rebuilt (fixed sparsity pattern). The QPs are solved with
+    cvxpy's auxiliary variables eliminated (the default); a program with cones as cvxpy
+    compiled it."""
     sc, ref_ctrl = _controller(name, obstacles, **kw)
     both = _Both(ref_ctrl, verify=3)
     ctrl = ProbabilisticNMPC(sc, obstacles=obstacles, backend=both, **kw)

@@ -160,6 +160,9 @@ class ClarabelBackend(QPBackend):
         Clarabel settings; ``presolve_enable`` and ``input_sparse_dropzeros`` are forced off.
     verify : int
         Number of first solves whose data are checked against cvxpy's own.
+    eliminate : bool
+        Solve the program with cvxpy's auxiliary variables eliminated
+        (:class:`~pmpc_edu.mpc.elimination.Elimination`, default) or as cvxpy compiled it.
 
     Attributes
     ----------
@@ -169,9 +172,9 @@ class ClarabelBackend(QPBackend):
 
     name = "clarabel"
 
-    def __init__(self, settings: dict | None = None, *, verify: int = 1):
+    def __init__(self, settings: dict | None = None, *, verify: int = 1, eliminate: bool = True):
         super().__init__(settings)
-        self.verify = verify
+        self.verify, self.eliminate = verify, eliminate
         self.fast: ClarabelFastPath | None = None
         self._problem = None
 
@@ -181,7 +184,8 @@ class ClarabelBackend(QPBackend):
             self.fast = ClarabelFastPath(subproblem.problem, subproblem.variables(),
                                          self.settings, verify=self.verify,
                                          constraints=subproblem.dual_constraints()
-                                         if getattr(subproblem, "want_duals", True) else None)
+                                         if getattr(subproblem, "want_duals", True) else None,
+                                         eliminate=self.eliminate)
             self._problem = subproblem.problem
         return self.fast
 
@@ -215,6 +219,8 @@ class QPSolverBackend(QPBackend):
         :attr:`~pmpc_edu.mpc.qpsolvers.QPPath.DEFAULTS`).
     verify : int
         Number of first solves whose data are checked against cvxpy's own.
+    eliminate : bool
+        As for :class:`ClarabelBackend`.
 
     Raises
     ------
@@ -222,14 +228,15 @@ class QPSolverBackend(QPBackend):
         At the first solve (binding) of a subproblem that is not a QP (the terminal set).
     """
 
-    def __init__(self, solver: str, settings: dict | None = None, *, verify: int = 1):
+    def __init__(self, solver: str, settings: dict | None = None, *, verify: int = 1,
+                 eliminate: bool = True):
         super().__init__(settings)
         if solver not in qpsolvers.PATHS:
             raise ValueError(f"solver must be one of {sorted(qpsolvers.PATHS)}, got {solver!r}")
         if solver not in qpsolvers.AVAILABLE:
             raise ValueError(f"solver {solver!r} needs the package "
                              f"{qpsolvers.PATHS[solver].module!r} (pip install 'pmpc-edu[qp]')")
-        self.name, self.verify = solver, verify
+        self.name, self.verify, self.eliminate = solver, verify, eliminate
         self.fast = None
         self._problem = None
 
@@ -240,7 +247,8 @@ class QPSolverBackend(QPBackend):
             cls = qpsolvers.PATHS[self.name]
             fast = cls(subproblem.problem, subproblem.variables(), self.settings,
                        verify=self.verify, constraints=subproblem.dual_constraints()
-                       if getattr(subproblem, "want_duals", True) else None)
+                       if getattr(subproblem, "want_duals", True) else None,
+                       eliminate=self.eliminate)
             _ = fast.cone_dims  # compiles now: cones the solver cannot take are refused here
             self.fast, self._problem = fast, subproblem.problem
         return self.fast

@@ -36,6 +36,7 @@ This reads cvxpy internals (``ParamConeProg.reduced_A / reduced_P / q``; written
 
 from __future__ import annotations
 
+import copy
 import time
 
 import clarabel
@@ -48,6 +49,8 @@ from cvxpy.reductions.solution import Solution
 from cvxpy.reductions.solvers import utilities
 from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import CLARABEL, dims_to_solver_cones
 from cvxpy.reductions.solvers.conic_solvers.conic_solver import ConicSolver
+
+from .elimination import Elimination
 
 __all__ = ["PersistentPath", "ClarabelFastPath", "DataMap", "STATUS_MAP", "SOLVER_ERROR_MESSAGE"]
 
@@ -96,6 +99,9 @@ class DataMap:
                        "A": slice(nP + n + 1, nP + n + 1 + nA),
                        "b": slice(nP + n + 1 + nA, nP + n + 1 + nA + m)}
         self.n, self.m = n, m
+        #: equality rows (cvxpy's zero cone, first); the parameter vector's constant column
+        self.n_eq = int(pp.cone_dims.zero)
+        self.const_col = int(pp.param_id_to_col[canonInterface.lo.CONSTANT_ID])
 
     @staticmethod
     def _upper_P(pp, n):
@@ -149,6 +155,15 @@ class PersistentPath:
     constraints : list of cvxpy.Constraint or None
         Constraints of the problem whose ``dual_value`` is written after each solve (as
         ``problem.solve`` writes it); default none.
+    eliminate : bool
+        Hand the solver a QP (equality and inequality rows only) with its row-defined
+        variables (cvxpy's auxiliary variables of ``sum_squares``) eliminated,
+        :class:`~pmpc_edu.mpc.elimination.Elimination` (default); the variables,
+        multipliers and value written back are the full program's. A program with cones
+        (the terminal set) is solved as cvxpy compiled it: Clarabel's stopping rules are
+        relative to the data's norms, which the elimination changes, and on a small cone
+        program the eliminated answer was measured 3.5e-5 from a tight solve where cvxpy's
+        program's was 1.1e-6 (same settings; ``tests/test_elimination.py``).
 
     Attributes
     ----------
@@ -157,10 +172,14 @@ class PersistentPath:
     n_solves : int
     status : str
         cvxpy status of the last solve. ``value``: its objective value (problem.value).
+    x, z : numpy.ndarray or None
+        The last solution of cvxpy's cone program (the full one, also when the solver got
+        the eliminated program): primal ``x`` and conic dual ``z`` (``A x + s = b``, ``z`` in
+        the dual cone; None where the solver gives no multipliers).
     """
 
     def __init__(self, problem: cp.Problem, variables=None, settings: dict | None = None, *,
-                 verify: int = 1, constraints=None):
+                 verify: int = 1, constraints=None, eliminate: bool = True):
         if not isinstance(problem, cp.Problem):
             raise ValueError(f"problem must be a cvxpy.Problem, got {type(problem).__name__}")
         if not problem.is_dcp(dpp=True):
@@ -179,11 +198,15 @@ class PersistentPath:
             if getattr(c, "id", None) not in known:
                 raise ValueError(f"constraints must be constraints of the problem, got {c!r}")
         self.settings = dict(settings or {})
+        if not isinstance(eliminate, bool):
+            raise ValueError(f"eliminate must be True or False, got {eliminate!r}")
+        self.eliminate = eliminate
         self.verify = int(verify)
         if self.verify < 0:
             raise ValueError(f"verify must be an int >= 0, got {verify!r}")
         self.n_rebuilds, self.n_solves, self.n_retries = 0, 0, 0
         self.status, self.value = None, None
+        self.x = self.z = None  # the cone program's primal and conic dual of the last solve
         self.timings: dict = {}
         self._solver = None
         self._pp = None
@@ -203,9 +226,18 @@ class PersistentPath:
             raise ValueError("the fast path needs parameters that enter the cone program as is")
         self._check_cones(pp.cone_dims)
         self._pp, self._chain = pp, chain
-        self._map = DataMap(pp)
+        self._data_map = DataMap(pp)  # cvxpy's program, as problem.solve hands it over
+        self._map = self._data_map  # what the solver gets
+        dims = pp.cone_dims
+        if self.eliminate and not (sum(dims.soc) or dims.exp or dims.psd or dims.p3d):
+            reduced = Elimination(self._data_map)
+            if reduced.k:
+                self._map = reduced
         self._pvec = self._parameter_slots(pp)
-        self._cones = dims_to_solver_cones(pp.cone_dims)
+        self._data_cones = dims_to_solver_cones(pp.cone_dims)
+        dims = copy.copy(pp.cone_dims)
+        dims.zero = self._map.n_eq
+        self._cones = dims_to_solver_cones(dims)
         self._index = self._variable_index(pp, chain, inverse_data)
         self._dual_index = self._constraint_index(chain, inverse_data)
         self._solver = None
@@ -243,7 +275,7 @@ class PersistentPath:
         second probe."""
         if not self.constraints:
             return []
-        m = self._map.m
+        m = self._data_map.m
         probes = [1.0 + np.arange(m), 2.0 + 3.0 * np.arange(m)]
         recovered = []
         steps = list(zip(chain.reductions, inverse_data, strict=True))
@@ -254,7 +286,8 @@ class PersistentPath:
                                               solver_inv[CLARABEL.EQ_CONSTR])
             duals |= utilities.get_dual_values(probe[zero:], utilities.extract_dual_value,
                                                solver_inv[CLARABEL.NEQ_CONSTR])
-            sol = Solution(cps.OPTIMAL, 0.0, {solver_inv[CLARABEL.VAR_ID]: np.zeros(self._map.n)},
+            sol = Solution(cps.OPTIMAL, 0.0,
+                           {solver_inv[CLARABEL.VAR_ID]: np.zeros(self._data_map.n)},
                            duals, {})
             for red, inv in reversed(steps[:-1]):
                 sol = red.invert(sol, inv)
@@ -335,9 +368,9 @@ class PersistentPath:
     def data(self) -> dict:
         """Clarabel's data for the current parameter values: ``P`` (upper triangle, CSC),
         ``q``, ``A``, ``b``, ``cones``, and ``q0`` (the objective's constant)."""
-        P_vals, q, q0, A_vals, b = self._map.apply(self.parameter_vector())
-        P, A = self._map.matrices(P_vals, A_vals)
-        return {"P": P, "q": q, "A": A, "b": b, "q0": q0, "cones": self._cones}
+        P_vals, q, q0, A_vals, b = self._data_map.apply(self.parameter_vector())
+        P, A = self._data_map.matrices(P_vals, A_vals)
+        return {"P": P, "q": q, "A": A, "b": b, "q0": q0, "cones": self._data_cones}
 
     def check_data(self, rtol: float = 1e-12) -> None:
         """Compare the map's data with ``apply_parameters(keep_zeros=True)`` (what the cvxpy
@@ -373,7 +406,10 @@ class PersistentPath:
         solution is present, cleared variables and +-inf when infeasible or unbounded, nothing
         touched on a solver error (cvxpy raises before unpacking)."""
         if status in cps.SOLUTION_PRESENT:
+            if self._map is not self._data_map:  # a solution of the reduced program
+                x, z = self._map.expand(x, z)
             x = np.asarray(x, float)
+            self.x, self.z = x, None if z is None else np.asarray(z, float)
             for v, idx, project in self._index:
                 val = x[idx]
                 v.save_value(v.project(val) if project else val)
@@ -428,13 +464,14 @@ class ClarabelFastPath(PersistentPath):
     """
 
     def __init__(self, problem: cp.Problem, variables=None, settings: dict | None = None, *,
-                 verify: int = 1, constraints=None):
+                 verify: int = 1, constraints=None, eliminate: bool = True):
         self._accept_unknown = bool((settings or {}).get(CLARABEL.ACCEPT_UNKNOWN, False))
         #: also record the solve's process CPU time in ``timings["solve_cpu"]`` (for benchmarks;
         #: ``time.process_time`` is a system call that costs up to ~1 ms on a loaded machine)
         self.measure_cpu = False
         self.result = None
-        super().__init__(problem, variables, settings, verify=verify, constraints=constraints)
+        super().__init__(problem, variables, settings, verify=verify, constraints=constraints,
+                         eliminate=eliminate)
 
     def _clarabel_settings(self):
         opts = dict(self.settings)

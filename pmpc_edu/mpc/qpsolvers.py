@@ -84,11 +84,12 @@ class QPPath(PersistentPath):
     DEFAULTS: dict = {}
 
     def __init__(self, problem, variables=None, settings: dict | None = None, *,
-                 verify: int = 1, constraints=None):
+                 verify: int = 1, constraints=None, eliminate: bool = True):
         self.solver_status, self.iterations = None, None
         self._warm = None
         self._z = None  # the last solve's multipliers (conic convention), where known
-        super().__init__(problem, variables, settings, verify=verify, constraints=constraints)
+        super().__init__(problem, variables, settings, verify=verify, constraints=constraints,
+                         eliminate=eliminate)
 
     # ------------------------------------------------------------------ set-up
     def _check_cones(self, dims) -> None:
@@ -104,7 +105,7 @@ class QPPath(PersistentPath):
 
     def _compile(self) -> None:
         super()._compile()
-        m, z = self._map.m, int(self._pp.cone_dims.zero)
+        m, z = self._map.m, self._map.n_eq
         self.n_eq, self.n_in = z, m - z
         P = self._map.P
         rows = np.asarray(P.indices, np.int64)  # the pattern in CSC order (zeros kept)
@@ -326,7 +327,10 @@ class PIQPPath(QPPath):
     G=, h_u=)`` on the fixed patterns. (An interior point: no warm start.)"""
 
     name, module = "piqp", "piqp"
-    DEFAULTS = {"eps_abs": 1e-8, "eps_rel": 1e-9}
+    #: The Ruiz scaling of the first data is kept for the updates
+    #: (``preconditioner_reuse_on_update``): measured at N = 20 on the paper loop, the same
+    #: iterations per QP (15 real-time, 8-9 converged) and 0.08-0.16 ms less per update.
+    DEFAULTS = {"eps_abs": 1e-8, "eps_rel": 1e-9, "preconditioner_reuse_on_update": True}
 
     def _compile(self) -> None:
         super()._compile()
