@@ -171,7 +171,7 @@ class _Followers:
 
     def step(self, F_prev, x_hat, P_hat, d_hat, t) -> None:
         for name, ctrl in list(self.ctrls.items()):
-            ctrl.reset(F_prev=F_prev, plan=ctrl.U_prev)
+            ctrl.reset(F_prev=F_prev, plan=ctrl.U_prev, duals=ctrl.duals_prev)
             cpu = time.process_time()
             try:
                 r = ctrl.step(x_hat, P_hat, d_hat, t)
@@ -349,7 +349,7 @@ class _Compared(ProbabilisticNMPC):
 
     def step(self, x_hat, P_hat=None, d_hat=None, t=0.0):
         rec, F_prev = self.rec, self.F_prev.copy()
-        self.rti.reset(F_prev=F_prev, plan=self.rti.U_prev)
+        self.rti.reset(F_prev=F_prev, plan=self.rti.U_prev, duals=self.rti.duals_prev)
         c0 = time.process_time()
         r_rti = self.rti.step(x_hat, P_hat, d_hat, t)
         c1 = time.process_time()

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pmpc_edu.discretize import rk4_hessian, rk4_linearise
-from pmpc_edu.mpc import Formulation, SQPController, stages
+from pmpc_edu.mpc import Formulation, SQPController, fallback, stages
 from pmpc_edu.scenarios import load
 
 D_HAT = -7.5 * np.ones(4)
@@ -102,6 +102,45 @@ def test_second_order_converges_in_fewer_iterations(scenario):
         its[so] = counts
     assert sum(its[True]) < sum(its[False])
     assert max(its[True][1:]) <= 4  # warm-started steps (the first starts from a held thrust)
+
+
+def test_shifted_multipliers_start_the_second_order_step(scenario):
+    """A sample's first second-order QP carries the curvature at the previous plan's QP
+    multipliers shifted by one stage (as the plan is): along a closed loop of the
+    deterministic problem the same converged plans (to 1e-6 N) come in fewer iterations than
+    from a Gauss-Newton first QP; reset() clears the multipliers or takes them, checked."""
+    runs = {}
+    for warm in (False, True):
+        ctrl = _controller(scenario, max_iter=40, second_order=True)
+        x, plans, its = _off_path(scenario, 5.0, 2.0), [], []
+        ctrl.reset(F_prev=F_SS)
+        for k in range(8):
+            if not warm:
+                ctrl.reset(F_prev=ctrl.F_prev, plan=ctrl.U_prev)  # drops the multipliers
+            r = ctrl.step(x, np.zeros((6, 6)), D_HAT, 5.0 + 0.1 * k)
+            assert r.status == "converged", (warm, k, r.step_norms)
+            assert (ctrl.duals_prev is not None) and ctrl.duals_prev["dynamics"].shape == (15, 6)
+            plans.append(r.U)
+            its.append(r.iterations)
+            x = r.X[1]
+        runs[warm] = (plans, its)
+    for a, b in zip(runs[False][0], runs[True][0], strict=True):
+        assert np.max(np.abs(a - b)) <= 1e-6
+    assert sum(runs[True][1][1:]) < sum(runs[False][1][1:])
+    duals = {"dynamics": np.arange(90.0).reshape(15, 6), "box_hi": np.ones((15, 4)),
+             "box_lo": np.zeros((15, 4)), "trust_hi": np.ones((15, 4))}
+    shifted = fallback.shifted_duals(duals)
+    assert set(shifted) == {"dynamics", "box_hi", "box_lo"}  # the trust region's are not used
+    np.testing.assert_array_equal(shifted["dynamics"][:14], duals["dynamics"][1:])
+    np.testing.assert_array_equal(shifted["dynamics"][14], duals["dynamics"][14])
+    assert fallback.shifted_duals(None) is None
+    ctrl.reset(F_prev=F_SS, plan=ctrl.U_prev, duals=duals)
+    np.testing.assert_array_equal(ctrl.duals_prev["dynamics"], duals["dynamics"])
+    ctrl.reset()
+    assert ctrl.duals_prev is None
+    for bad in ({"box_hi": np.ones((15, 4))}, {"dynamics": np.ones((14, 6))}, [1.0]):
+        with pytest.raises(ValueError, match="duals"):
+            ctrl.reset(duals=bad)
 
 
 @pytest.mark.parametrize("name, group", [("short_channel", "state_rows"),

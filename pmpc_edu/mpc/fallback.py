@@ -22,6 +22,16 @@ def shifted_plan(U_prev) -> np.ndarray:
     return np.vstack([U_prev[1:], U_prev[-1:]])
 
 
+def shifted_duals(duals):
+    """The previous plan's QP multipliers of the dynamics and thrust-box rows shifted by one
+    stage like the plan (:func:`shifted_plan`), the last stage's held: the multiplier estimate
+    for the curvature of a sample's first second-order QP (None stays None)."""
+    if duals is None:
+        return None
+    return {k: np.concatenate([duals[k][1:], duals[k][-1:]])
+            for k in ("dynamics", "box_hi", "box_lo") if k in duals}
+
+
 def lq_law(x_hat, F_prev, reference, K_lqg, N: int) -> np.ndarray:
     """The constant plan (N, 4) of the LQ law about the stage-0 reference.
 

@@ -263,12 +263,22 @@ class SQPController:
         return terminal_set_level(self.P_f, self.K_lqg, self.scenario.mpc.F_max,
                                   -np.asarray(d_hat, float), self.Sigma_bar, kappa)
 
-    def reset(self, F_prev=None, plan=None) -> None:
-        """Set the warm start: the previous thrust (default the scenario's F0) and the previous
-        plan (N, 4) (default none: the first nominal holds F_prev)."""
+    def reset(self, F_prev=None, plan=None, duals=None) -> None:
+        """Set the warm start: the previous thrust (default the scenario's F0), the previous
+        plan (N, 4) (default none: the first nominal holds F_prev) and, for the second-order
+        subproblem, that plan's QP multipliers (``duals_prev``: a dict with ``dynamics``
+        (N, 6) and optionally ``box_hi``/``box_lo`` (N, 4), as ``Subproblem.duals`` gives
+        them; default none: the sample's first QP is Gauss-Newton)."""
         F0 = self.scenario.F0 if F_prev is None else F_prev
         self.F_prev = as_array("F_prev", F0, (NF,)).copy()
         self.U_prev = None if plan is None else as_array("plan", plan, (self.N, NF)).copy()
+        if duals is not None:
+            if not isinstance(duals, dict) or "dynamics" not in duals:
+                raise ValueError(f"duals must be None or a dict with 'dynamics', got {duals!r}")
+            shapes = {"dynamics": (self.N, NX), "box_hi": (self.N, NF), "box_lo": (self.N, NF)}
+            duals = {k: as_array(f"duals[{k!r}]", duals[k], shape).copy()
+                     for k, shape in shapes.items() if k in duals}
+        self.duals_prev = duals
         self._n_fallback = 0
         self._t_last = None
         self._encounters = {}  # obstacle name -> side of an armed VO-cone encounter
@@ -332,7 +342,11 @@ class SQPController:
                             status = "converged"
                             break
                 if self.sub.second_order:  # only for a QP that will be solved
-                    self._write_curvature(ctx, at, None if best is None else best.duals, clock)
+                    # the first QP of a sample: the previous plan's multipliers, shifted
+                    duals = (fallback.shifted_duals(self.duals_prev)
+                             if best is None and self.U_prev is not None
+                             else None if best is None else best.duals)
+                    self._write_curvature(ctx, at, duals, clock)
             if it >= self.max_iter:
                 break
             it += 1  # QP solves
@@ -369,7 +383,8 @@ class SQPController:
         if best.at.bounds.infeasible:
             status = "tightening_infeasible"
         return self._result(ctx, best.U, best.dU, best.X, best.at, status, out, it, solve_time,
-                            t0, clock, cost=best.value, step_norms=steps, kkt=kkt)
+                            t0, clock, cost=best.value, step_norms=steps, kkt=kkt,
+                            duals=best.duals)
 
     # ------------------------------------------------------------------ pieces of the step
     def _warn_time_backwards(self, t) -> None:
@@ -495,10 +510,12 @@ class SQPController:
 
     def _result(self, ctx, U, dU, X, at: Linearised, status, out, it, solve_time, t0, clock,
                 *, cost=float("nan"), step_norms=(), is_fallback=False,
-                kkt=float("nan")) -> StepResult:
-        """The one place a StepResult is built; stores the plan as the next warm start."""
+                kkt=float("nan"), duals=None) -> StepResult:
+        """The one place a StepResult is built; stores the plan (and its QP multipliers) as
+        the next warm start."""
         self.F_prev = U[0].copy()
         self.U_prev = U
+        self.duals_prev = duals
         slack = 0.0
         if self.formulation.terminal_set and not is_fallback:
             slack = stages.terminal_excess(U, X, ctx.reference, self.P_f, ctx.sqrt_alpha)
