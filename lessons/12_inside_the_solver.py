@@ -163,11 +163,27 @@ print(f"R p equals cvxpy's P, q, A, b; the objective's constant q0 = {q0:.3f}")
 # solver's data in place (`solver.update(P=, q=, A=, b=)`); the QP backends
 # (`pmpc_edu.mpc.qpsolvers`: OSQP, DAQP, PIQP) share the same map through `PersistentPath`.
 # The first solve checked the map's data against cvxpy's own (`verify`), and `n_rebuilds`
-# counts recompilations (none in a normal loop). For comparison, cvxpy's own path
-# (`backend="cvxpy"`) compiles at the first solve and only re-applies the parameters later:
+# counts recompilations (none in a normal loop).
+#
+# **The solver gets a smaller QP.** Many of the "auxiliary" variables above are cvxpy's
+# rewriting of a cost $\|Lz - c\|^2$: a new variable $t$, an equality row $t = Lz - c$ and the
+# cost $t^Tt$. Such a $t$ is *defined* by its row, so the persistent solver substitutes it back
+# ($t = m_0 - Mz$ adds $M^TWM$ to the Hessian of the other variables,
+# `pmpc_edu.mpc.elimination`), solves the smaller QP and recovers $t$ and every multiplier of
+# the full program afterwards (`fast.x`, `fast.z`): fewer variables and rows for every
+# factorisation of the KKT matrix in section 2.
 
 # %%
 print(f"controller's fast path: {fast.n_solves} solve(s), {fast.n_rebuilds} rebuilds")
+elim = fast.elimination
+print(f"cvxpy's program: {data_map.n} variables, {data_map.m} rows; the solver's: {elim.n} "
+      f"variables, {elim.m} rows ({elim.k} row-defined auxiliaries eliminated)")
+
+# %% [markdown]
+# For comparison, cvxpy's own path (`backend="cvxpy"`) compiles at the first solve and only
+# re-applies the parameters later:
+
+# %%
 ctrl_cvxpy, _ = solver_step(backend="cvxpy")
 t_first = ctrl_cvxpy.sub.problem.compilation_time
 ctrl_cvxpy.step(step.X[1], sc.noise.R_v, sc.noise.d_mean, SOLVER_STEP["t"] + sc.mpc.Ts)
@@ -286,12 +302,13 @@ assert np.all(s_s[dims.zero:] >= 0) and np.all(z_s[dims.zero:] >= 0)  # inside t
 # %% [markdown]
 # The raw solve is the controller's solve: the same objective (plus the constant $q_0$ that
 # cvxpy moved out of the cone program) as the controller's backend on the same subproblem, and
-# the same primal vector as its persistent solver's.
+# the same primal vector as its persistent solver's (`fast.x`: the smaller QP's solution with
+# the eliminated auxiliaries put back).
 
 # %%
 lib = make_backend("clarabel").solve(sub)
 np.testing.assert_allclose(solution.obj_val + q0, lib.value, rtol=1e-9)
-np.testing.assert_allclose(x_s, fast.result.x, atol=1e-6)
+np.testing.assert_allclose(x_s, fast.x, atol=1e-6)
 print(f"optimal cost {lib.value:.4f} = {solution.obj_val:.4f} + q0; library: {lib.iterations} "
       f"iterations, status {lib.status}")
 
@@ -306,8 +323,8 @@ print(f"optimal cost {lib.value:.4f} = {solution.obj_val:.4f} + q0; library: {li
 # * **DAQP**, a dual **active-set** method: it guesses the set of active rows, solves the
 #   equality-constrained QP for that guess, and adds or drops one row per iteration (a rank-one
 #   update of a factorisation, not a new one). It is *dense*: its set-up factorises an
-#   $n\times n$ matrix, and the backend refuses problems with more than 400 variables unless told
-#   otherwise (ours has 415);
+#   $n\times n$ matrix, and the backend refuses QPs of more than 400 variables unless told
+#   otherwise (ours has 271 after the elimination of section 1, 415 in cvxpy's program);
 # * **OSQP**, an **ADMM** (operator-splitting) method: it factorises one quasi-definite matrix
 #   $\begin{bmatrix} P + \sigma I & A^T \\ A & -\rho^{-1}I \end{bmatrix}$ once and then iterates
 #   cheap solves with that factorisation plus projections onto $[l, u]$ — many iterations, each
@@ -318,7 +335,7 @@ print(f"optimal cost {lib.value:.4f} = {solution.obj_val:.4f} + q0; library: {li
 
 # %%
 SOLVERS = ("clarabel", "piqp", "daqp", "osqp")
-SOLVER_SETTINGS = {"daqp": {"max_variables": 1000}}  # dense: allow our 415 (or 430) variables
+SOLVER_SETTINGS = {"daqp": {"max_variables": 1000}}  # dense: allow larger QPs than 400 variables
 
 
 def cold_solves(sub, reference):
@@ -349,7 +366,7 @@ speedbox_table = cold_solves(sub, lib)
 # %% [markdown]
 # Read the table as measured here. The interior points agree with each other to
 # $\sim10^{-7}$ N and take about as many iterations. DAQP reaches the same plan, but its dense
-# set-up on 415 variables dominates its time. **OSQP does not converge on this QP within its
+# set-up on 271 variables dominates its time. **OSQP does not converge on this QP within its
 # 40 000 iterations** (status `user_limit`, no plan). The reason is the exact-penalty slacks of
 # the state rows: they enter the cost only linearly ($w = 10^4$ per unit, lesson 11), so along
 # those directions the problem is a linear program, the part of a problem where ADMM's linear

@@ -325,6 +325,14 @@ class PersistentPath:
         return self._map.apply(self.parameter_vector())
 
     @property
+    def elimination(self):
+        """The :class:`~pmpc_edu.mpc.elimination.Elimination` between cvxpy's program and the
+        solver's (None when the solver gets cvxpy's program as it is)."""
+        if self._pp is None:
+            self._compile()
+        return None if self._map is self._data_map else self._map
+
+    @property
     def cone_dims(self):
         """cvxpy's cone dimensions of the compiled program (``zero`` equality rows first,
         then ``nonneg`` inequality rows, then cones)."""

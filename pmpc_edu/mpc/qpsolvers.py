@@ -259,8 +259,9 @@ class DAQPPath(QPPath):
 
     Dense: every change of A or P refactors an n x n problem (O(n^3)); problems with more than
     ``settings["max_variables"]`` variables (default 400) are refused when binding, with the
-    measured reason (the subproblem keeps the states as variables: the paper scenario's has
-    570 variables at N = 20; an update of A at 850 variables, an earlier form, took ~0.3 s).
+    measured reason (the subproblem keeps the states as variables: the paper scenario's QP
+    has 336 variables at N = 20 after the elimination of cvxpy's auxiliaries, 570 before; an
+    update of A at 850 variables, an earlier form, took ~0.3 s).
     """
 
     name, module = "daqp", "daqp"
