@@ -24,7 +24,6 @@ import scipy.linalg
 from .model import (
     disturbance_matrix,
     dynamics,
-    jacobians,
     slopes_and_jacobian,
     thruster_matrix,
 )
@@ -194,16 +193,17 @@ def rk4_hessian(x, F, lam, p: USVParams, Ts: float) -> np.ndarray:
     batch = x.shape[:-1]
     eye = np.zeros(batch + (NX, NX + NF))
     eye[..., :, :NX] = np.eye(NX)
+    tau = F @ thruster_matrix(p).T  # held over the step, as in rk4_linearise
+    B_c = disturbance_matrix(p)
     Y, Aj = [], []
     y, Yj, k, dk = x, eye, None, None
     for cj in (0.0, 0.5, 0.5, 1.0):
         if k is not None:
             y = x + cj * h * k
             Yj = eye + cj * h * dk
-        A, B = jacobians(y, F, p)
-        k = dynamics(y, F, None, p)
+        k, A = slopes_and_jacobian(y, tau, p)  # one pass: f_c(y_j) and A(y_j)
         dk = A @ Yj
-        dk[..., :, NX:] += B
+        dk[..., :, NX:] += B_c
         Y.append(Yj)
         Aj.append((A, y))
     mu = [None] * 4
