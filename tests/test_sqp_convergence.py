@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pmpc_edu.discretize import rk4_hessian, rk4_linearise
-from pmpc_edu.mpc import Formulation, SQPController, fallback, stages
+from pmpc_edu.mpc import Formulation, SQPController, fallback, sqp, stages
 from pmpc_edu.scenarios import load
 
 D_HAT = -7.5 * np.ones(4)
@@ -107,8 +107,9 @@ def test_second_order_converges_in_fewer_iterations(scenario):
 def test_shifted_multipliers_start_the_second_order_step(scenario):
     """A sample's first second-order QP carries the curvature at the previous plan's QP
     multipliers shifted by one stage (as the plan is): along a closed loop of the
-    deterministic problem the same converged plans (to 1e-6 N) come in fewer iterations than
-    from a Gauss-Newton first QP; reset() clears the multipliers or takes them, checked."""
+    deterministic problem the same converged plans (to 1e-6 N) come with a first step that
+    leaves less to do (the second step 10x shorter than after a Gauss-Newton first QP) and in
+    no more iterations; reset() clears the multipliers or takes them, checked."""
     runs = {}
     for warm in (False, True):
         ctrl = _controller(scenario, max_iter=40, second_order=True)
@@ -121,12 +122,14 @@ def test_shifted_multipliers_start_the_second_order_step(scenario):
             assert r.status == "converged", (warm, k, r.step_norms)
             assert (ctrl.duals_prev is not None) and ctrl.duals_prev["dynamics"].shape == (15, 6)
             plans.append(r.U)
-            its.append(r.iterations)
+            its.append((r.iterations, r.step_norms[1]))
             x = r.X[1]
-        runs[warm] = (plans, its)
+        runs[warm] = (plans, np.array(its[1:]))  # the first sample has no multipliers
     for a, b in zip(runs[False][0], runs[True][0], strict=True):
         assert np.max(np.abs(a - b)) <= 1e-6
-    assert sum(runs[True][1][1:]) < sum(runs[False][1][1:])
+    cold, warm = runs[False][1], runs[True][1]
+    assert np.median(warm[:, 1]) < 0.1 * np.median(cold[:, 1])
+    assert warm[:, 0].sum() <= cold[:, 0].sum()
     duals = {"dynamics": np.arange(90.0).reshape(15, 6), "box_hi": np.ones((15, 4)),
              "box_lo": np.zeros((15, 4)), "trust_hi": np.ones((15, 4))}
     shifted = fallback.shifted_duals(duals)
@@ -141,6 +144,41 @@ def test_shifted_multipliers_start_the_second_order_step(scenario):
     for bad in ({"box_hi": np.ones((15, 4))}, {"dynamics": np.ones((14, 6))}, [1.0]):
         with pytest.raises(ValueError, match="duals"):
             ctrl.reset(duals=bad)
+
+
+def test_within_tol_rules():
+    """The stopping test on the accepted steps (length, held by the trust region)."""
+    tol = 1e-6
+    assert not sqp.within_tol([], tol)
+    assert sqp.within_tol([(5e-7, False)], tol)  # a short step
+    assert sqp.within_tol([(3e-2, False), (6e-5, False)], tol)  # q = 2e-3: 1.2e-7 left
+    assert not sqp.within_tol([(3e-2, False), (6e-4, False)], tol)  # q = 0.02: 1.2e-5 left
+    assert not sqp.within_tol([(3e-4, False), (5e-5, False)], 1e-3 * 5e-5)  # Gauss-Newton rate
+    assert not sqp.within_tol([(3e-2, True), (6e-5, False)], tol)  # held: no contraction known
+    assert not sqp.within_tol([(3e-2, False), (6e-5, True)], tol)
+
+
+def test_the_contraction_estimate_stops_within_tol(scenario):
+    """Along a closed loop of the deterministic problem the second-order SQP stops on the
+    a-posteriori estimate (a last step longer than tol) at most samples, and every plan is
+    within tol = 1e-6 N of IPOPT's at 1e-12 on the same state: the estimate did not stop
+    early."""
+    nlp = pytest.importorskip("pmpc_edu.nlp")
+    ctrl = _controller(scenario, max_iter=40, second_order=True)
+    ipopt = nlp.CasadiNMPC(ctrl, "ipopt", tol=1e-12)
+    x, by_estimate = _off_path(scenario, 5.0, 2.0), 0
+    kick = np.array([0.5, -0.5, 0.1, 0.2, -0.2, 0.05])
+    ctrl.reset(F_prev=F_SS)
+    for k in range(8):
+        t, F_prev = 5.0 + 0.1 * k, ctrl.F_prev.copy()
+        r = ctrl.step(x, np.zeros((6, 6)), D_HAT, t)
+        assert r.status == "converged", (k, r.step_norms)
+        by_estimate += r.step_norms[-1] >= scenario.mpc.tol
+        U_ip, _, stats = ipopt.solve(x, F_prev, D_HAT, t)
+        assert stats["success"]
+        assert np.max(np.abs(r.U - U_ip)) <= scenario.mpc.tol, (k, r.step_norms)
+        x = r.X[1] + (-1) ** k * kick  # the plant is not the model: a new state to plan from
+    assert by_estimate >= 4
 
 
 @pytest.mark.parametrize("name, group", [("short_channel", "state_rows"),

@@ -10,12 +10,15 @@ iteration of the paper's per-sample solve):
 5. :func:`~pmpc_edu.mpc.stages.obstacle_terms` about the nominal plan;
 6. write the subproblem's parameters and solve it with the backend;
 7. accept the step if it lowers the merit (:eq:`eq-sqp-merit`), grow or shrink the trust region;
-   after an accepted step below ``tol``, re-linearise about it and stop when its KKT residual
-   (:eq:`eq-kkt-residual`, from the QP's multipliers) is below ``kkt_tol`` as well.
+   once the accepted plan is within ``tol`` of the solution (:func:`within_tol`: the last step
+   below ``tol``, or a fast contraction whose a-posteriori estimate is), re-linearise about
+   it and stop when its KKT residual (:eq:`eq-kkt-residual`, from the QP's multipliers) is
+   below ``kkt_tol`` as well.
 
-From the second iteration on the subproblem can carry the convexified curvature of the dynamics
-at the last QP's multipliers (:func:`~pmpc_edu.mpc.stages.lagrangian_factor`), which turns the
-Gauss-Newton SQP's linear contraction into a fast local one.
+The subproblem can carry the convexified curvature of the dynamics at the last QP's
+multipliers (:func:`~pmpc_edu.mpc.stages.lagrangian_factor`; at a sample's first QP the
+previous plan's, shifted), which turns the Gauss-Newton SQP's linear contraction into a fast
+local one.
 
 A failed solve at a later iteration keeps the last accepted iterate (``"sqp_partial"``); with no
 accepted iterate the step takes a fallback (:mod:`pmpc_edu.mpc.fallback`).
@@ -47,7 +50,7 @@ from .formulation import Formulation
 from .result import StepResult
 from .subproblem import Subproblem
 
-__all__ = ["SQPController", "StepResult"]
+__all__ = ["SQPController", "StepResult", "within_tol", "CONTRACTION_MAX"]
 
 
 @dataclass(frozen=True)
@@ -71,6 +74,34 @@ class Linearised:
     unc: stages.Uncertainty
     bounds: stages.Bounds
     terms: stages.ObstacleTerms
+
+
+#: Largest observed contraction q = s_k / s_{k-1} for which :func:`within_tol` uses the
+#: a-posteriori estimate (a fast contraction: second-order steps near a solution give
+#: 1e-3..1e-2; Gauss-Newton's 0.15-0.2 keeps the plain step test).
+CONTRACTION_MAX = 0.1
+
+
+def within_tol(accepted_steps, tol: float) -> bool:
+    r"""Whether the accepted plan is within ``tol`` [N] of the solution, judged from the
+    accepted steps ``(length, held by the trust region)`` of this sample (:eq:`eq-sqp-stop`).
+
+    Yes if the last step is shorter than ``tol``; or if the last two steps were free (not held
+    by the trust region), contract fast, :math:`q = s_k/s_{k-1} \le` :data:`CONTRACTION_MAX`,
+    and the a-posteriori estimate of a contraction,
+    :math:`\|F_k - F^\star\| \le 	frac{q}{1-q}\,s_k`, is below ``tol``. The estimate assumes
+    the contraction goes on (it does near a solution, where the second-order SQP converges
+    fast); the KKT residual is tested as well before a step says "converged".
+    """
+    if not accepted_steps:
+        return False
+    s, held = accepted_steps[-1]
+    if s < tol:
+        return True
+    if len(accepted_steps) < 2 or held or accepted_steps[-2][1] or accepted_steps[-2][0] <= 0:
+        return False
+    q = s / accepted_steps[-2][0]
+    return q <= CONTRACTION_MAX and q / (1.0 - q) * s < tol
 
 
 @dataclass(frozen=True)
@@ -122,15 +153,17 @@ class SQPController:
         Stationarity test of ``"converged"``: the KKT residual (:eq:`eq-kkt-residual`) at the
         accepted iterate, relative to the largest term of its sums
         (:meth:`~pmpc_edu.mpc.subproblem.Subproblem.kkt_residual`), must not exceed it (as
-        well as the step being below the scenario's ``tol``). None: 1e-6, or 1e-3 with the
+        well as the plan being within the scenario's ``tol``, :func:`within_tol`). None:
+        1e-6, or 1e-3 with the
         terminal set (the solver returns the soft cone's multiplier such that the QP's own
         Lagrangian is stationary only to about 5e-5 relative, measured).
     second_order : bool
         Give the subproblem the Hessian of the Lagrangian in the thrusts, the curvature of the
         dynamics at the last QP's multipliers included
-        (:func:`~pmpc_edu.mpc.stages.lagrangian_factor`), from the second SQP iteration of a
-        step on (the first is Gauss-Newton): fast local convergence when the SQP iterates to
-        convergence. Default False (Gauss-Newton throughout; a real-time iteration gains
+        (:func:`~pmpc_edu.mpc.stages.lagrangian_factor`; a sample's first QP uses the
+        previous plan's multipliers shifted by one stage, Gauss-Newton when there are none):
+        fast local convergence when the SQP iterates to convergence. Default False
+        (Gauss-Newton throughout; a real-time iteration gains
         nothing from it, and its subproblem stays the smaller one).
 
     Notes
@@ -326,21 +359,23 @@ class SQPController:
                  else fallback.shifted_plan(self.U_prev))
         best, merit_best, trust = None, np.inf, cfg.trust_region
         solve_time, status, out, steps, it = 0.0, "max_iter", None, [], 0
+        accepted_steps = []  # (length, held by the trust region) of each accepted step
         kkt, at, X_bar = float("nan"), None, None
         while True:
             if at is None and it >= self.max_iter:
                 break  # no further iteration, and no stationarity test (status max_iter)
             if at is None:  # a new nominal: linearise about it (its rollout may be known)
                 at = self._linearise(ctx, U_bar, clock, X_bar)
-                if best is not None:  # margins moved with the nominal: compare like with like
-                    merit_best = self._merit(best.U, best.X, ctx, at)
-                    if steps[-1] < cfg.tol and best.duals is not None:
+                if best is not None:
+                    if best.duals is not None and within_tol(accepted_steps, cfg.tol):
                         # the nominal is the accepted iterate: is it a KKT point?
                         r, scale = self.sub.kkt_residual(best.duals)
                         kkt = r / scale
                         if kkt <= self.kkt_tol:
                             status = "converged"
                             break
+                    # margins moved with the nominal: compare like with like
+                    merit_best = self._merit(best.U, best.X, ctx, at)
                 if self.sub.second_order:  # only for a QP that will be solved
                     # the first QP of a sample: the previous plan's multipliers, shifted
                     duals = (fallback.shifted_duals(self.duals_prev)
@@ -367,6 +402,7 @@ class SQPController:
             if accepted:
                 best = Iterate(out.U, out.dU, X_new, at, out.value, out.duals)
                 merit_best, U_bar, X_bar, at = merit, out.U, X_new, None
+                accepted_steps.append((step, step >= 0.99 * trust))
                 if step >= 0.99 * trust:
                     trust = min(2.0 * trust, 8.0 * cfg.trust_region)
                 if step < cfg.tol and out.duals is None and self.sub.want_duals:
