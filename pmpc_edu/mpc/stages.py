@@ -27,11 +27,11 @@ Every function here is pure: it reads its arguments and returns a new frozen val
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg.lapack import dpotrf as _potrf
-from scipy.linalg.lapack import dtrtri as _trtri
+from scipy.linalg.lapack import dpbtrf as _pbtrf
 
 from .. import obstacles as obs
 from ..covariance import (
@@ -605,28 +605,42 @@ def lagrangian_factor(lin: Linearisation, lam, Q, R, P_f, d_hat, p, Ts: float, a
     return P, c * L_d[N, :NX, :NX].T, O, beta, rho
 
 
+@functools.lru_cache(maxsize=16)
+def _band_index(n: int, b: int):
+    """Positions in LAPACK's lower band storage (``ab[i - j, j] = T[i, j]``) of the lower
+    triangles of the n diagonal blocks and of the n - 1 sub-diagonal blocks (b x b each) of a
+    block-tridiagonal matrix, in the order ``D[:, r, c]`` (r >= c) and ``E.reshape(-1)``
+    flatten them; and the lower-triangle indices (r, c)."""
+    r, c = np.tril_indices(b)
+    k = np.arange(n)[:, None]
+    d_rows, d_cols = np.broadcast_to(r - c, (n, r.size)), k * b + c
+    a, cc = np.divmod(np.arange(b * b), b)
+    k = np.arange(n - 1)[:, None]
+    e_rows, e_cols = np.broadcast_to(b + a - cc, (n - 1, a.size)), k * b + cc
+    return ((d_rows.ravel(), d_cols.ravel()), (e_rows.ravel(), e_cols.ravel()), (r, c))
+
+
 def _block_cholesky(D, E):
     """Cholesky factor of the block-tridiagonal matrix with diagonal blocks D and sub-diagonal
     blocks E (E[k] below D[k]); (None, None) when it is not positive definite.
 
-    Block by block: :math:`L_{kk}L_{kk}^T = D_k - L_{k,k-1}L_{k,k-1}^T` and
-    :math:`L_{k+1,k} = E_kL_{kk}^{-T}`, with LAPACK's ``dpotrf`` and ``dtrtri`` (the inverse of
-    the triangular factor) called directly: numpy's wrappers cost more than the 10 x 10
-    factorisations themselves, and the triangular *solves* (``dtrtrs``, ``numpy.linalg.solve``)
-    wake OpenBLAS's worker threads, which then spin on the other core."""
-    n = D.shape[0]
-    L_d, L_o = np.zeros_like(D), np.zeros_like(E)
-    prev = None
-    for k in range(n):
-        S = D[k] if prev is None else D[k] - prev @ prev.T
-        L, info = _potrf(S, lower=1, clean=1)
-        if info != 0:
-            return None, None
-        L_d[k] = L
-        if k < n - 1:
-            L_inv, info = _trtri(L, lower=1)
-            prev = L_o[k] = E[k] @ L_inv.T
-    return L_d, L_o
+    The matrix is banded (lower bandwidth 2b - 1 for blocks of size b), and a banded Cholesky
+    factor has no fill outside the band, so one call of LAPACK's ``dpbtrf`` on the band
+    storage gives every block: :math:`L_{kk}` (lower triangular) and :math:`L_{k+1,k}`, the
+    same :math:`L_{kk}L_{kk}^T = D_k - L_{k,k-1}L_{k,k-1}^T`, :math:`L_{k+1,k} =
+    E_kL_{kk}^{-T}` as block by block (Golub & Van Loan, *Matrix Computations*, 4th ed.,
+    §4.3.5), without a Python loop over the stages."""
+    n, b = D.shape[0], D.shape[1]
+    (dr, dc), (er, ec), (r, c) = _band_index(n, b)
+    ab = np.zeros((2 * b, n * b))
+    ab[dr, dc] = D[:, r, c].ravel()
+    ab[er, ec] = E.ravel()
+    L, info = _pbtrf(ab, lower=1)
+    if info != 0:
+        return None, None
+    L_d = np.zeros_like(D)
+    L_d[:, r, c] = L[dr, dc].reshape(n, r.size)
+    return L_d, L[er, ec].reshape(E.shape)
 
 
 def plan_cost(U, X, F_prev, reference: Reference, Q, R, P_f) -> float:
