@@ -90,8 +90,9 @@ def controller(trust_region=cfg.trust_region, max_iter=50):
 # 4. the step norm $s_i = \max_{k,j}|U^{(i+1)}_{kj} - \bar U^{(i)}_{kj}|$; stop when
 #    $s_i <$ `tol`. (The library also stops when the steps contract fast, $q = s_i/s_{i-1}
 #    \le 0.1$, and the estimate $\tfrac{q}{1-q}s_i$ of the distance left is below `tol`:
-#    `pmpc_edu.mpc.sqp.within_tol`. The Gauss–Newton loop here contracts more slowly, so the
-#    plain test is the one that ends it.)
+#    `pmpc_edu.mpc.sqp.within_tol`. That rule is for the second-order SQP
+#    (`second_order=True`), which converges fast; the Gauss–Newton loop here converges only
+#    linearly and keeps the plain test.)
 #
 # We write the numbers into the library's compiled problem `ctrl.sub` (the same QP as lesson 06)
 # with its typed writers (`write_initial`, `write_reference`, `write_dynamics`, ...) and take

@@ -141,7 +141,8 @@ def test_shifted_multipliers_start_the_second_order_step(scenario):
     np.testing.assert_array_equal(ctrl.duals_prev["dynamics"], duals["dynamics"])
     ctrl.reset()
     assert ctrl.duals_prev is None
-    for bad in ({"box_hi": np.ones((15, 4))}, {"dynamics": np.ones((14, 6))}, [1.0]):
+    for bad in ({"box_hi": np.ones((15, 4))}, {"dynamics": np.ones((14, 6))}, [1.0],
+                {"dynamics": np.ones((15, 6)), "box_hi": np.ones((15, 4))}):
         with pytest.raises(ValueError, match="duals"):
             ctrl.reset(duals=bad)
 
@@ -154,6 +155,7 @@ def test_within_tol_rules():
     assert sqp.within_tol([(3e-2, False), (6e-5, False)], tol)  # q = 2e-3: 1.2e-7 left
     assert not sqp.within_tol([(3e-2, False), (6e-4, False)], tol)  # q = 0.02: 1.2e-5 left
     assert not sqp.within_tol([(3e-4, False), (5e-5, False)], 1e-3 * 5e-5)  # Gauss-Newton rate
+    assert not sqp.within_tol([(3e-2, False), (6e-5, False)], tol, estimate=False)  # G-N
     assert not sqp.within_tol([(3e-2, True), (6e-5, False)], tol)  # held: no contraction known
     assert not sqp.within_tol([(3e-2, False), (6e-5, True)], tol)
 

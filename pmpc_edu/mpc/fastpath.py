@@ -175,7 +175,8 @@ class PersistentPath:
     x, z : numpy.ndarray or None
         The last solution of cvxpy's cone program (the full one, also when the solver got
         the eliminated program): primal ``x`` and conic dual ``z`` (``A x + s = b``, ``z`` in
-        the dual cone; None where the solver gives no multipliers).
+        the dual cone; None where the solver gives no multipliers, and both None after a
+        solve without a solution).
     """
 
     def __init__(self, problem: cp.Problem, variables=None, settings: dict | None = None, *,
@@ -374,8 +375,9 @@ class PersistentPath:
         return vec, slots
 
     def data(self) -> dict:
-        """Clarabel's data for the current parameter values: ``P`` (upper triangle, CSC),
-        ``q``, ``A``, ``b``, ``cones``, and ``q0`` (the objective's constant)."""
+        """cvxpy's cone program for the current parameter values, as ``problem.solve`` hands
+        it to Clarabel (the full program, before any elimination): ``P`` (upper triangle,
+        CSC), ``q``, ``A``, ``b``, ``cones``, and ``q0`` (the objective's constant)."""
         P_vals, q, q0, A_vals, b = self._data_map.apply(self.parameter_vector())
         P, A = self._data_map.matrices(P_vals, A_vals)
         return {"P": P, "q": q, "A": A, "b": b, "q0": q0, "cones": self._data_cones}
@@ -425,12 +427,14 @@ class PersistentPath:
             for c, idx, sign in self._dual_index:  # conic duals z (A x + s = b, z in K*)
                 c.save_dual_value(None if z is None else sign * z[idx])
         elif status in cps.INF_OR_UNB:
+            self.x = self.z = None
             for v, _, _ in self._index:
                 v.save_value(None)
             for c, _, _ in self._dual_index:
                 c.save_dual_value(None)
             value = np.inf if status in (cps.INFEASIBLE, cps.INFEASIBLE_INACCURATE) else -np.inf
         else:  # solver_error: cvxpy raises before unpacking and leaves the problem as it was
+            self.x = self.z = None
             self.status, self.value = status, None
             return
         self.status, self.value = status, value

@@ -82,14 +82,16 @@ class Linearised:
 CONTRACTION_MAX = 0.1
 
 
-def within_tol(accepted_steps, tol: float) -> bool:
+def within_tol(accepted_steps, tol: float, estimate: bool = True) -> bool:
     r"""Whether the accepted plan is within ``tol`` [N] of the solution, judged from the
-    accepted steps ``(length, held by the trust region)`` of this sample (:eq:`eq-sqp-stop`).
+    accepted steps ``(length, held by the trust region)`` of this sample (:eq:`eq-sqp-stop`);
+    ``estimate=False`` (the Gauss-Newton SQP, whose convergence is only linear) keeps the
+    plain step test.
 
     Yes if the last step is shorter than ``tol``; or if the last two steps were free (not held
     by the trust region), contract fast, :math:`q = s_k/s_{k-1} \le` :data:`CONTRACTION_MAX`,
     and the a-posteriori estimate of a contraction,
-    :math:`\|F_k - F^\star\| \le 	frac{q}{1-q}\,s_k`, is below ``tol``. The estimate assumes
+    :math:`\|F_k - F^\star\| \le \tfrac{q}{1-q}\,s_k`, is below ``tol``. The estimate assumes
     the contraction goes on (it does near a solution, where the second-order SQP converges
     fast); the KKT residual is tested as well before a step says "converged".
     """
@@ -98,9 +100,12 @@ def within_tol(accepted_steps, tol: float) -> bool:
     s, held = accepted_steps[-1]
     if s < tol:
         return True
-    if len(accepted_steps) < 2 or held or accepted_steps[-2][1] or accepted_steps[-2][0] <= 0:
+    if not estimate or len(accepted_steps) < 2 or held:
         return False
-    q = s / accepted_steps[-2][0]
+    s_prev, held_prev = accepted_steps[-2]
+    if held_prev or s_prev <= 0:
+        return False
+    q = s / s_prev
     return q <= CONTRACTION_MAX and q / (1.0 - q) * s < tol
 
 
@@ -308,6 +313,8 @@ class SQPController:
         if duals is not None:
             if not isinstance(duals, dict) or "dynamics" not in duals:
                 raise ValueError(f"duals must be None or a dict with 'dynamics', got {duals!r}")
+            if ("box_hi" in duals) != ("box_lo" in duals):
+                raise ValueError("duals: give both 'box_hi' and 'box_lo' or neither")
             shapes = {"dynamics": (self.N, NX), "box_hi": (self.N, NF), "box_lo": (self.N, NF)}
             duals = {k: as_array(f"duals[{k!r}]", duals[k], shape).copy()
                      for k, shape in shapes.items() if k in duals}
@@ -367,7 +374,8 @@ class SQPController:
             if at is None:  # a new nominal: linearise about it (its rollout may be known)
                 at = self._linearise(ctx, U_bar, clock, X_bar)
                 if best is not None:
-                    if best.duals is not None and within_tol(accepted_steps, cfg.tol):
+                    if best.duals is not None and within_tol(accepted_steps, cfg.tol,
+                                                             self.sub.second_order):
                         # the nominal is the accepted iterate: is it a KKT point?
                         r, scale = self.sub.kkt_residual(best.duals)
                         kkt = r / scale
@@ -385,7 +393,8 @@ class SQPController:
             if it >= self.max_iter:
                 break
             it += 1  # QP solves
-            self.sub.write_trust_region(self._centre(U_bar, at), trust)
+            centre = self._centre(U_bar, at)
+            self.sub.write_trust_region(centre, trust)
             with clock("solve_wall"):
                 out = self.backend.solve(self.sub)
             solve_time += out.solve_time
@@ -402,7 +411,8 @@ class SQPController:
             if accepted:
                 best = Iterate(out.U, out.dU, X_new, at, out.value, out.duals)
                 merit_best, U_bar, X_bar, at = merit, out.U, X_new, None
-                accepted_steps.append((step, step >= 0.99 * trust))
+                held = max(step, float(np.max(np.abs(out.U - centre)))) >= 0.99 * trust
+                accepted_steps.append((step, held))  # held: the trust region bounds it
                 if step >= 0.99 * trust:
                     trust = min(2.0 * trust, 8.0 * cfg.trust_region)
                 if step < cfg.tol and out.duals is None and self.sub.want_duals:
@@ -471,7 +481,7 @@ class SQPController:
         with clock("linearise"):
             lam = None if duals is None else -duals["dynamics"]
             active = None
-            if duals is not None and "box_hi" in duals:
+            if duals is not None and "box_hi" in duals and "box_lo" in duals:
                 mu = duals["box_hi"] + duals["box_lo"]
                 active = mu > 1e-6 * max(1.0, float(np.abs(mu).max()))
             self.sub.write_hessian(stages.lagrangian_factor(
