@@ -82,9 +82,9 @@ def ancillary_gains(A_aug, B_aug, Q_xi, R, P_f):
 
     .. math::
 
-        P_N = P_f,\quad
-        K_k = -(R + B_k^TP_{k+1}B_k)^{-1}B_k^TP_{k+1}A_k,\quad
-        P_k = Q_\xi + A_k^TP_{k+1}(A_k + B_kK_k).
+        P_N &= P_f,\\
+        K_k &= -(R + B_k^TP_{k+1}B_k)^{-1}B_k^TP_{k+1}A_k,\\
+        P_k &= Q_\xi + A_k^TP_{k+1}(A_k + B_kK_k).
 
     Sign convention: :math:`\Delta F = K\tilde\xi` (python-control's ``dlqr`` returns :math:`G`
     for :math:`u = -Gx`, so :math:`K = -G`).
@@ -430,8 +430,8 @@ def propagate_with_estimator(A_d, B_d, K_anc, P_joint, W_d, R_v, Q_d, H=None,
 
       .. math::
 
-          \hat s_{k+1} = \Psi_k\hat s_k + E M_{k+1}E^T\text{-noise},\qquad
-          \Psi_k = \begin{bmatrix} A_k + B_kK^x_k & B_k(I + K^F_k) & B_k(I + K^F_k)\\
+          \hat s_{k+1} &= \Psi_k\hat s_k + E M_{k+1}E^T\text{-noise},\\
+          \Psi_k &= \begin{bmatrix} A_k + B_kK^x_k & B_k(I + K^F_k) & B_k(I + K^F_k)\\
           K^x_k & I + K^F_k & K^F_k\\ 0 & 0 & I\end{bmatrix}.
 
     * Thrust: :math:`F_k - \bar F_k = C_k\hat s_k`, :math:`C_k = [K^x_k,\ I + K^F_k,\ K^F_k]`,

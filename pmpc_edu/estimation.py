@@ -10,9 +10,10 @@ classes that hold the state between control steps (filterpy style):
   .. math::
 
       \hat x^-_k &= f_d(\hat x_{k-1}, F_{k-1} + \hat d_{k-1}),\qquad
-      P^-_k = A_d P_{k-1} A_d^T + Q_w,\qquad Q_w = B_d W_d B_d^T + q_{floor} I_6,\\
-      S_k &= H P^-_k H^T + R_v,\qquad K_{kf} = P^-_k H^T S_k^{-1},\qquad
-      \hat x_k = \hat x^-_k + K_{kf}(y_k - H\hat x^-_k),\\
+      P^-_k = A_d P_{k-1} A_d^T + Q_w,\\
+      Q_w &= B_d W_d B_d^T + q_{floor} I_6,\qquad
+      S_k = H P^-_k H^T + R_v,\qquad K_{kf} = P^-_k H^T S_k^{-1},\\
+      \hat x_k &= \hat x^-_k + K_{kf}(y_k - H\hat x^-_k),\\
       P_k &= (I - K_{kf}H) P^-_k (I - K_{kf}H)^T + K_{kf} R_v K_{kf}^T \quad\text{(Joseph form)},
 
   with :math:`f_d` one RK4 step and :math:`A_d, B_d` its exact Jacobians
@@ -514,10 +515,10 @@ class ObstacleTracker:
 
     .. math::
 
-        z_{k+1} = \begin{bmatrix} I & \Delta t I\\ 0 & I\end{bmatrix} z_k + w_k,\quad
+        z_{k+1} &= \begin{bmatrix} I & \Delta t I\\ 0 & I\end{bmatrix} z_k + w_k,\quad
         w_k \sim \mathcal N\Big(0,\ q\begin{bmatrix}\Delta t^3/3\, I & \Delta t^2/2\, I\\
-        \Delta t^2/2\, I & \Delta t\, I\end{bmatrix}\Big),\qquad
-        y_k = p_k + e_k,\ e_k \sim \mathcal N(0, \sigma_p^2 I).
+        \Delta t^2/2\, I & \Delta t\, I\end{bmatrix}\Big),\\
+        y_k &= p_k + e_k,\quad e_k \sim \mathcal N(0, \sigma_p^2 I).
 
     The filter starts at the first measurement with zero velocity and covariance
     blkdiag(:math:`\sigma_p^2 I, \sigma_{v,0}^2 I`). Its estimate is handed to the controller as an

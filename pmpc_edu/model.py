@@ -95,9 +95,9 @@ def dynamics(x, F, d=None, p: USVParams | None = None) -> np.ndarray:
 
     .. math::
 
-        \dot u = (X + m v r - d_u u)/m,\quad
-        \dot v = (Y - m u r - d_v v - d_{vr} r)/m,\quad
-        \dot r = (N - d_{rv} v - d_r r)/I_{zz},
+        \dot u &= (X + m v r - d_u u)/m,\\
+        \dot v &= (Y - m u r - d_v v - d_{vr} r)/m,\\
+        \dot r &= (N - d_{rv} v - d_r r)/I_{zz},
 
     with :math:`(X, Y, N) = T(F + d)` and :math:`C(\nu)\nu = (-m v r,\ m u r,\ 0)`.
 

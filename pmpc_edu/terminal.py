@@ -108,8 +108,8 @@ def terminal_weight(A, B, Q, R, terminal_eps=0.0):
 
     .. math::
 
-        (1+\varepsilon)\,\Phi^TP_f\Phi - P_f + Q + K^TRK = 0 \preceq 0 \quad\text{(59a)},\qquad
-        K = -(R + \tilde B^TP_f\tilde B)^{-1}\tilde B^TP_f\tilde A.
+        (1+\varepsilon)\,\Phi^TP_f\Phi - P_f + Q + K^TRK &= 0 \preceq 0 \quad\text{(59a)},\\
+        K &= -(R + \tilde B^TP_f\tilde B)^{-1}\tilde B^TP_f\tilde A.
 
     ``terminal_eps = 0`` is the plain DARE. The closed loop satisfies
     :math:`\rho(A + BK) < 1/\sqrt{1+\varepsilon}`.

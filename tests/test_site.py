@@ -4,8 +4,9 @@ warnings as errors, every lesson executed in fast mode) and opened in headless C
 Checked in the browser (Playwright driving Debian's ``/usr/bin/chromium``): the index, a theory
 page and every lesson page load without console errors, page errors or failed requests; math
 is typeset by the locally served MathJax; each lesson page shows its figures (every ``img``
-loaded with a natural width > 0). Checked on the files: every internal link and anchor of
-every page resolves, and nothing is loaded from the network.
+loaded with a natural width > 0); no displayed equation of a theory page or of an API page
+(the docstrings) is wider than the text column. Checked on the files: every internal link and
+anchor of every page resolves, and nothing is loaded from the network.
 
 ``.ci/run`` installs Chromium when it is missing; the browser tests skip, with the reason,
 only when it could not be installed (``PMPC_CHROMIUM_UNAVAILABLE``) or, outside CI, when it is
@@ -215,6 +216,28 @@ def test_theory_pages_fit_the_column(site, browser, name):
         assert page.errors == []
     finally:
         page.close()
+
+
+def test_api_pages_fit_the_column(site, browser):
+    """No displayed equation of a docstring is wider than the text, on any API page."""
+    from pmpc_edu.site import api_modules
+
+    wide_pages = {}
+    for name in api_modules():
+        page = _open(browser, site, f"api/{name}.html")
+        try:
+            page.typeset()
+            wide = page.page.evaluate(
+                """() => Array.from(document.querySelectorAll('div.math'))
+                    .filter(d => d.scrollWidth > d.clientWidth + 2)
+                    .map(d => d.textContent.slice(0, 60))"""
+            )
+            if wide:
+                wide_pages[name] = wide
+            assert page.errors == [], (name, page.errors)
+        finally:
+            page.close()
+    assert wide_pages == {}, f"equations wider than the column: {wide_pages}"
 
 
 @pytest.mark.parametrize("lesson", LESSONS)

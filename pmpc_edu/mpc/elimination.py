@@ -20,9 +20,11 @@ Then :math:`t = m_0 - M z` with :math:`M = D^{-1} A_{R,Z}`, :math:`m_0 = D^{-1} 
 (:math:`D = \mathrm{diag}(a)`, :math:`R` the defining rows, :math:`Z` the other variables),
 and substituting it gives the **same** problem in :math:`z` alone,
 
-.. math:: \min_z \tfrac12 z^T (P_{ZZ} + M^T W M) z + (q_Z - M^T W m_0)^T z
-          + q_0 + \tfrac12 m_0^T W m_0
-          \quad\text{s.t. the other rows of } A z + s = b,\ s \in \mathcal K,
+.. math::
+
+   \min_z\ & \tfrac12 z^T (P_{ZZ} + M^T W M) z + (q_Z - M^T W m_0)^T z
+             + q_0 + \tfrac12 m_0^T W m_0\\
+   \text{s.t.}\ & \text{the other rows of } A z + s = b,\quad s \in \mathcal K,
 
 with :math:`W = \mathrm{diag}(w)`: the eliminated rows were equalities that :math:`t` alone
 satisfies. Its solution :math:`(z^\star, y^\star)` gives the full one: :math:`t^\star = m_0 -
