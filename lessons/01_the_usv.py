@@ -145,8 +145,10 @@ print("null direction:", null_hand.round(4), " current . null =", d_mean @ null_
 #
 # The kinetics (paper Eq. (2), {eq}`eq-kinetics`) with no added mass and $x_g = y_g = 0$ are
 #
-# $$M\dot\nu + C(\nu)\nu + D\nu = T(F + d),\qquad M = \mathrm{diag}(m, m, I_{zz}),\quad
-# C(\nu)\nu = (-m v r,\ m u r,\ 0),\quad D = \mathrm{diag}(d_u, d_v, d_r),$$
+# $$\begin{aligned}
+# &M\dot\nu + C(\nu)\nu + D\nu = T(F + d),\qquad M = \mathrm{diag}(m, m, I_{zz}),\\
+# &C(\nu)\nu = (-m v r,\ m u r,\ 0),\qquad D = \mathrm{diag}(d_u, d_v, d_r),
+# \end{aligned}$$
 #
 # which, with the kinematics, is the perturbation model $\dot{\mathbf x} = f_c(\mathbf x, F + d)$
 # of Eq. (4) ({eq}`eq-kinetics`). By hand at one state:

@@ -24,10 +24,12 @@
 # MATLAB's SQP). Because the controller linearises the RK4 map *exactly*, a converged SQP point is
 # a KKT point of the discrete nonlinear program
 #
-# $$\min_{\Delta F}\ \sum_{k=1}^{N-1}\|x_k - x^{ref}_k\|_Q^2 + \sum_{k=0}^{N-1}\|\Delta F_k\|_R^2
-# + \|\xi_N - \xi^{ref}_N\|_{P_f}^2
-# \quad\text{s.t.}\quad x_{k+1} = f_d(x_k, F_k + \hat d),\ F_k = F_{k-1} + \Delta F_k,
-# \ |F_{k,j}| \le F_{max},$$
+# $$\begin{aligned}
+# \min_{\Delta F}\ & \sum_{k=1}^{N-1}\|x_k - x^{ref}_k\|_Q^2 + \sum_{k=0}^{N-1}\|\Delta F_k\|_R^2
+# + \|\xi_N - \xi^{ref}_N\|_{P_f}^2\\
+# \text{s.t.}\ & x_{k+1} = f_d(x_k, F_k + \hat d),\quad F_k = F_{k-1} + \Delta F_k,
+# \quad |F_{k,j}| \le F_{max},
+# \end{aligned}$$
 #
 # which CasADi + IPOPT can solve directly as a cross-check (`pmpc_edu.nlp`). You will
 #

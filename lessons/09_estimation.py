@@ -67,8 +67,11 @@ def thrust(t):
 #
 # Correction with $y = Hx + v$, $H = I_6$, $v \sim \mathcal N(0, R_v)$:
 #
-# $$S = HP^-H^T + R_v,\quad K_{kf} = P^-H^TS^{-1},\quad \hat x = \hat x^- + K_{kf}(y - H\hat
-# x^-),\quad \hat P = (I - K_{kf}H)P^-(I - K_{kf}H)^T + K_{kf}R_vK_{kf}^T$$
+# $$\begin{aligned}
+# S &= HP^-H^T + R_v,\quad K_{kf} = P^-H^TS^{-1},\quad \hat x = \hat x^- + K_{kf}(y - H\hat
+# x^-),\\
+# \hat P &= (I - K_{kf}H)P^-(I - K_{kf}H)^T + K_{kf}R_vK_{kf}^T
+# \end{aligned}$$
 #
 # (the Joseph form: symmetric and PSD by construction).
 

@@ -4,9 +4,9 @@ warnings as errors, every lesson executed in fast mode) and opened in headless C
 Checked in the browser (Playwright driving Debian's ``/usr/bin/chromium``): the index, a theory
 page and every lesson page load without console errors, page errors or failed requests; math
 is typeset by the locally served MathJax; each lesson page shows its figures (every ``img``
-loaded with a natural width > 0); no displayed equation of a theory page or of an API page
-(the docstrings) is wider than the text column. Checked on the files: every internal link and
-anchor of every page resolves, and nothing is loaded from the network.
+loaded with a natural width > 0); no displayed equation of a theory page, a lesson page or an
+API page (the docstrings) is wider than the text column. Checked on the files: every internal
+link and anchor of every page resolves, and nothing is loaded from the network.
 
 ``.ci/run`` installs Chromium when it is missing; the browser tests skip, with the reason,
 only when it could not be installed (``PMPC_CHROMIUM_UNAVAILABLE``) or, outside CI, when it is
@@ -143,6 +143,15 @@ class _Page:
         self.context.close()
 
 
+def _wide_equations(page: _Page) -> list:
+    """The displayed equations (their label or first characters) wider than the text."""
+    return page.page.evaluate(
+        """() => Array.from(document.querySelectorAll('div.math'))
+            .filter(d => d.scrollWidth > d.clientWidth + 2)
+            .map(d => d.id || d.textContent.slice(0, 60))"""
+    )
+
+
 def _open(browser, site: Path, rel: str) -> _Page:
     path = site / rel
     assert path.is_file(), f"{rel} was not built"
@@ -207,11 +216,7 @@ def test_theory_pages_fit_the_column(site, browser, name):
     try:
         counts = page.typeset()
         assert counts["raw"] == 0
-        wide = page.page.evaluate(
-            """() => Array.from(document.querySelectorAll('div.math'))
-                .filter(d => d.scrollWidth > d.clientWidth + 2)
-                .map(d => d.id || d.textContent.slice(0, 60))"""
-        )
+        wide = _wide_equations(page)
         assert wide == [], f"equations wider than the column: {wide}"
         assert page.errors == []
     finally:
@@ -227,11 +232,7 @@ def test_api_pages_fit_the_column(site, browser):
         page = _open(browser, site, f"api/{name}.html")
         try:
             page.typeset()
-            wide = page.page.evaluate(
-                """() => Array.from(document.querySelectorAll('div.math'))
-                    .filter(d => d.scrollWidth > d.clientWidth + 2)
-                    .map(d => d.textContent.slice(0, 60))"""
-            )
+            wide = _wide_equations(page)
             if wide:
                 wide_pages[name] = wide
             assert page.errors == [], (name, page.errors)
@@ -247,6 +248,8 @@ def test_lesson_page_shows_figures_and_math(site, browser, lesson):
         counts = page.typeset()
         assert counts["raw"] == 0, "some math was left untypeset"
         assert counts["math"] == 0 or counts["typeset"] >= counts["math"]
+        wide = _wide_equations(page)
+        assert wide == [], f"equations wider than the column: {wide}"
         images = page.images()
         assert images, f"{lesson} shows no figure"
         broken = [i["src"] for i in images if not (i["complete"] and i["width"] > 0)]
