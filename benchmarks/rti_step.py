@@ -21,25 +21,11 @@ import warnings
 import numpy as np
 
 import pmpc_edu
+from pmpc_edu.bench import TimedBackend
 from pmpc_edu.controller import ProbabilisticNMPC
-from pmpc_edu.mpc.backends import QPBackend, make_backend
+from pmpc_edu.mpc.backends import make_backend
 from pmpc_edu.scenarios import load
 from pmpc_edu.simulate import simulate
-
-
-class _Timed(QPBackend):
-    """A backend that records the process CPU time of each solve call of ``inner``."""
-
-    def __init__(self, inner):
-        super().__init__(None)
-        self.inner, self.cpu = inner, []
-        self.name = inner.name
-
-    def solve(self, subproblem):
-        c0 = time.process_time()
-        out = self.inner.solve(subproblem)
-        self.cpu.append(time.process_time() - c0)
-        return out
 
 
 class _Stepped(ProbabilisticNMPC):
@@ -65,7 +51,7 @@ def main(argv=None) -> None:
     warnings.simplefilter("ignore")
     sc = load("paper")
     sc = sc.replace(mpc=dataclasses.replace(sc.mpc, N=args.N))
-    backend = _Timed(make_backend(args.backend))
+    backend = TimedBackend(make_backend(args.backend))
     ctrl = _Stepped(sc, max_iter=1, backend=backend)
     simulate(sc, ctrl, 0, T_sim=args.seconds, progress=False)
     step, qp = np.array(ctrl.cpu[5:]), np.array(backend.cpu[5:])  # one QP per RTI step

@@ -67,8 +67,8 @@ from .validation import check_int, check_limited, check_seed, limit
 #: would use them), with the estimate and the disturbance observer of the probabilistic one.
 DETERMINISTIC = Formulation(tightening=NoTightening(), covariance=False)
 
-__all__ = ["run_bench", "time_steps", "RecordingController", "add_parser", "run_cli",
-           "format_table", "parse_horizons", "parse_backends", "default_backends"]
+__all__ = ["run_bench", "time_steps", "RecordingController", "TimedBackend", "add_parser",
+           "run_cli", "format_table", "parse_horizons", "parse_backends", "default_backends"]
 
 _THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 LABELS = {
@@ -140,7 +140,7 @@ def parse_backends(text) -> tuple[str, ...]:
     return out
 
 
-class _TimedBackend(QPBackend):
+class TimedBackend(QPBackend):
     """Delegates to ``inner`` and records the wall and process-CPU time [s] of every call."""
 
     def __init__(self, inner: QPBackend):
@@ -166,7 +166,7 @@ class _Followers:
             if name in MISSING:
                 self.skipped[name] = MISSING[name]
                 continue
-            self.ctrls[name] = make(_TimedBackend(make_backend(name)))
+            self.ctrls[name] = make(TimedBackend(make_backend(name)))
         self.rec = {n: {"wall": [], "cpu": [], "it": [], "U": []} for n in self.ctrls}
 
     def step(self, F_prev, x_hat, P_hat, d_hat, t) -> None:

@@ -76,10 +76,7 @@ def test_nothing_to_eliminate_keeps_cvxpys_program():
     fast.solve()
     ref = cp.Problem(prob.objective, prob.constraints)
     ref.solve(solver=cp.CLARABEL)
-    if isinstance(fast._map, Elimination):  # cvxpy's square(x) of a variable: no auxiliary
-        assert fast._map.k > 0
-    else:
-        assert fast._map is fast._data_map
+    assert fast.elimination is None  # cvxpy's square(x) of a variable: no auxiliary
     np.testing.assert_allclose(x.value, np.clip(-c.value / 2, -1, 1), atol=1e-7)
 
 

@@ -132,8 +132,6 @@ class Elimination:
         new_col[self.kept] = np.arange(self.n)
         new_row = np.full(m_full, -1, np.int64)
         new_row[self.kept_rows] = np.arange(self.m)
-        elim_pos = np.full(n_full, -1, np.int64)
-        elim_pos[self.eliminated] = np.arange(self.k)
         # A: entries in kept columns; the kept rows form the reduced A, the defining rows M
         a_rows = np.asarray(A.indices, np.int64)
         a_cols = np.repeat(np.arange(n_full), np.diff(A.indptr))
@@ -147,19 +145,15 @@ class Elimination:
              np.concatenate([[0], np.cumsum(np.bincount(new_col[a_cols[keep_a]],
                                                         minlength=self.n))])),
             shape=(self.m, self.n))
+        # M: the defining rows' entries in kept columns, taken in CSR order (row, then column)
         m_ent = np.flatnonzero(in_kept_col & (row_pos[a_rows] >= 0))
-        self._M_idx = m_ent
-        self._M_rowpos = row_pos[a_rows[m_ent]]
-        self._M = sp.csr_array((np.ones(m_ent.size), (self._M_rowpos, new_col[a_cols[m_ent]])),
-                               shape=(self.k, self.n))
-        # the order scipy gives the CSR entries: map each of ours to its slot
-        self._M.sum_duplicates()
-        self._M.sort_indices()
-        slot = _keys(new_col[a_cols[m_ent]], self._M_rowpos, self.n)  # row-major key
-        csr_rows = np.repeat(np.arange(self.k), np.diff(self._M.indptr))
-        csr_key = _keys(self._M.indices, csr_rows, self.n)
-        order = np.searchsorted(csr_key, slot)
-        self._M_slot = order
+        m_rows, m_cols = row_pos[a_rows[m_ent]], new_col[a_cols[m_ent]]
+        order = np.lexsort((m_cols, m_rows))
+        self._M_idx, self._M_rowpos = m_ent[order], m_rows[order]
+        self._M = sp.csr_array(
+            (np.ones(order.size), m_cols[order],
+             np.concatenate([[0], np.cumsum(np.bincount(m_rows, minlength=self.k))])),
+            shape=(self.k, self.n))
         # P: the kept block of the upper triangle, the eliminated diagonal (w), the product
         diag_of = np.full(n_full, -1, np.int64)
         d = np.flatnonzero(p_rows == p_cols)
@@ -194,7 +188,6 @@ class Elimination:
         self._P_keys = keys
         self._P_from = keep_p
         self._P_to = np.searchsorted(keys, pz_key)
-        self._M_csr_rows = np.repeat(np.arange(self.k), np.diff(self._M.indptr))
         cols = keys // self.n
         self.P = sp.csc_array(
             (np.zeros(keys.size), (keys % self.n).astype(np.int64),
@@ -205,8 +198,7 @@ class Elimination:
     def reduce(self, P_vals, q, q0, A_vals, b):
         """The reduced program's data ``(P_vals, q, q0, A_vals, b)`` from the full one's."""
         M = self._M
-        vals = np.empty(M.nnz)
-        vals[self._M_slot] = A_vals[self._M_idx] * self._inv_coef[self._M_rowpos]
+        vals = A_vals[self._M_idx] * self._inv_coef[self._M_rowpos]  # CSR order
         M.data = vals
         w = np.zeros(self.k)
         has_w = self._w_idx >= 0
@@ -223,7 +215,7 @@ class Elimination:
             P_r += np.bincount(self._S_to, weights=np.concatenate(parts),
                                minlength=P_r.size)
         wm0 = w * m0
-        q_r = q[self.kept] - np.bincount(M.indices, weights=vals * wm0[self._M_csr_rows],
+        q_r = q[self.kept] - np.bincount(M.indices, weights=vals * wm0[self._M_rowpos],
                                          minlength=self.n)
         q0_r = q0 + 0.5 * float(m0 @ wm0)
         self._last = (w, m0)

@@ -52,7 +52,8 @@ from cvxpy.reductions.solvers.conic_solvers.conic_solver import ConicSolver
 
 from .elimination import Elimination
 
-__all__ = ["PersistentPath", "ClarabelFastPath", "DataMap", "STATUS_MAP", "SOLVER_ERROR_MESSAGE"]
+__all__ = ["PersistentPath", "ClarabelFastPath", "DataMap", "STATUS_MAP", "SOLVER_ERROR_MESSAGE",
+           "other_cones"]
 
 #: Clarabel status -> cvxpy status, cvxpy's own table (``CLARABEL.STATUS_MAP``).
 STATUS_MAP = dict(CLARABEL.STATUS_MAP)
@@ -63,6 +64,14 @@ SOLVER_ERROR_MESSAGE = (
 )
 #: Settings the persistent solver needs for in-place data updates.
 _UPDATE_SETTINGS = {"presolve_enable": False, "input_sparse_dropzeros": False}
+
+
+def other_cones(dims) -> dict:
+    """The cones of cvxpy's cone dimensions ``dims`` beyond equalities and inequalities, by
+    name, with their row counts (empty for a QP)."""
+    rows = {"second-order": sum(dims.soc), "exponential": dims.exp,
+            "semidefinite": len(dims.psd), "power": len(dims.p3d)}
+    return {name: count for name, count in rows.items() if count}
 
 
 def _pattern_key(M) -> tuple:
@@ -229,16 +238,15 @@ class PersistentPath:
         self._pp, self._chain = pp, chain
         self._data_map = DataMap(pp)  # cvxpy's program, as problem.solve hands it over
         self._map = self._data_map  # what the solver gets
-        dims = pp.cone_dims
-        if self.eliminate and not (sum(dims.soc) or dims.exp or dims.psd or dims.p3d):
+        if self.eliminate and not other_cones(pp.cone_dims):
             reduced = Elimination(self._data_map)
             if reduced.k:
                 self._map = reduced
         self._pvec = self._parameter_slots(pp)
         self._data_cones = dims_to_solver_cones(pp.cone_dims)
-        dims = copy.copy(pp.cone_dims)
-        dims.zero = self._map.n_eq
-        self._cones = dims_to_solver_cones(dims)
+        solver_dims = copy.copy(pp.cone_dims)
+        solver_dims.zero = self._map.n_eq
+        self._cones = dims_to_solver_cones(solver_dims)
         self._index = self._variable_index(pp, chain, inverse_data)
         self._dual_index = self._constraint_index(chain, inverse_data)
         self._solver = None

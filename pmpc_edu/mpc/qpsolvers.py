@@ -31,7 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 from cvxpy import settings as cps
 
-from .fastpath import PersistentPath
+from .fastpath import PersistentPath, other_cones
 
 __all__ = ["QPPath", "OSQPPath", "DAQPPath", "PIQPPath", "AVAILABLE", "PATHS"]
 
@@ -93,9 +93,7 @@ class QPPath(PersistentPath):
 
     # ------------------------------------------------------------------ set-up
     def _check_cones(self, dims) -> None:
-        others = {"second-order": sum(dims.soc), "exponential": dims.exp,
-                  "semidefinite": len(dims.psd), "power": len(dims.p3d)}
-        present = {k: v for k, v in others.items() if v}
+        present = other_cones(dims)
         if present:
             raise ValueError(
                 f"backend {self.name!r} solves QPs only; this problem has "

@@ -78,7 +78,7 @@ class Linearised:
 
 #: Largest observed contraction q = s_k / s_{k-1} for which :func:`within_tol` uses the
 #: a-posteriori estimate (a fast contraction: second-order steps near a solution give
-#: 1e-3..1e-2; Gauss-Newton's 0.15-0.2 keeps the plain step test).
+#: 1e-3..1e-2).
 CONTRACTION_MAX = 0.1
 
 
@@ -385,10 +385,11 @@ class SQPController:
                     # margins moved with the nominal: compare like with like
                     merit_best = self._merit(best.U, best.X, ctx, at)
                 if self.sub.second_order:  # only for a QP that will be solved
-                    # the first QP of a sample: the previous plan's multipliers, shifted
-                    duals = (fallback.shifted_duals(self.duals_prev)
-                             if best is None and self.U_prev is not None
-                             else None if best is None else best.duals)
+                    if best is not None:
+                        duals = best.duals
+                    else:  # a sample's first QP: the previous plan's multipliers, shifted
+                        duals = (fallback.shifted_duals(self.duals_prev)
+                                 if self.U_prev is not None else None)
                     self._write_curvature(ctx, at, duals, clock)
             if it >= self.max_iter:
                 break
