@@ -144,7 +144,9 @@ print("first five step norms match the hand loop")
 #
 # Far from the solution a full step can make things worse: the linear model is only good near
 # its linearisation point. The library therefore limits each step to a box
-# $|F_k - \bar F_k| \le \Delta$ (a Parameter of the QP) and accepts a step only if it lowers the
+# $|F_k - \bar F_k| \le \Delta$ (written into the QP's parameters; as it bounds the same
+# thrusts as the tightened box, the QP carries their intersection, per thrust the tighter
+# bound on each side) and accepts a step only if it lowers the
 # *true* cost of the plan, evaluated along the nonlinear rollout. After a full accepted step
 # ($s_i \approx \Delta$) $\Delta$ doubles (up to 8 times its initial value); after a rejected
 # step it halves (the docstring of `ProbabilisticNMPC.step`). The scenario's default is

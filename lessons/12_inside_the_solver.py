@@ -103,14 +103,17 @@ print(f"density of A: {A_cone.nnz / (n * m):.2%}")
 # **Counting by hand.** The subproblem's own variables are the steps of the states
 # $\delta X$ $(N{+}1)\times 6$, of the thrusts $\delta F$ and of the increments $\delta\Delta F$
 # ($N\times 4$ each), and the slacks of the three state rows ($N\times 3$, the exact penalty of
-# lesson 11). Its inequalities are the trust region and the tightened thrust box (two sides each,
-# $N\times 4$ rows each side), the state rows and the slacks' signs. Its equalities are the initial
-# state, the increments and the dynamics. cvxpy adds a few variables of its own (copies for the
-# stacked and vectorised expressions in the cost), each defined by one more equality row.
+# lesson 11). Its inequalities are the thrust rows, the state rows and the slacks' signs. The
+# trust region and the tightened thrust box both bound each thrust, so the subproblem writes only
+# their intersection — per thrust the tighter of the two upper bounds and of the two lower ones,
+# $N\times 4$ rows each side (the intersection of two boxes is a box); `Subproblem.duals` gives
+# each row's multiplier to whichever bound is the tighter. Its equalities are the initial state,
+# the increments and the dynamics. cvxpy adds a few variables of its own (copies for the stacked
+# and vectorised expressions in the cost), each defined by one more equality row.
 
 # %%
 n_own = sum(v.size for v in sub.problem.variables())
-n_ineq = 2 * N * 4 + 2 * N * 4 + N * 3 + N * 3  # trust, box, state rows, slack >= 0
+n_ineq = 2 * N * 4 + N * 3 + N * 3  # thrust rows (box and trust region), state rows, slack >= 0
 n_eq = 6 + N * 4 + N * 6  # initial state, increments, dynamics
 assert n_own == (N + 1) * 6 + N * 4 + N * 4 + N * 3  # X, U, dU, slacks
 assert dims.nonneg == n_ineq

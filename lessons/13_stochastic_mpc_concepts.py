@@ -108,13 +108,17 @@ changed = db[db != 0.0]
 print(f"  b: {changed.size} of {db.size} entries change")
 
 # %% [markdown]
-# By hand: the entries of $b$ that moved are exactly the back-offs' changes — the state rows'
-# and both sides of the thrust box — with a minus sign (a larger back-off, a smaller bound).
+# By hand: the entries of $b$ that moved are exactly the back-offs' changes, with a minus sign
+# (a larger back-off, a smaller bound) — the state rows', and the thrust box's where the box is
+# the tighter bound of a thrust row. (The subproblem bounds each thrust once, by the tighter of
+# the box and the SQP's trust region, lesson 07; `sub.box_tighter` says which one it is. At this
+# first step the trust region, 10 N about the initial thrust, is the tighter everywhere.)
 
 # %%
 r1, r2 = steps[eps], steps[0.02]
-d_margin = np.concatenate([(r2.margins_x - r1.margins_x).ravel(),
-                           np.tile((r2.margins_u - r1.margins_u).ravel(), 2)])  # fmt: skip
+upper, lower = ctrl.sub.box_tighter
+du = r2.margins_u - r1.margins_u
+d_margin = np.concatenate([(r2.margins_x - r1.margins_x).ravel(), du[upper], du[lower]])
 d_margin = d_margin[d_margin != 0.0]
 np.testing.assert_allclose(np.sort(-changed), np.sort(d_margin), rtol=1e-9, atol=1e-12)
 kap = Gaussian().kappa

@@ -178,13 +178,15 @@ class SQPController:
     ============================  ==========================================================
     stage                         writes
     ============================  ==========================================================
-    ``preview_reference``         ``q_ref``, ``p_ref`` (and ``xi_ref``), once per step
-    (estimate)                    ``x0``, ``F_prev``, once per step
-    ``linearise_plan``            ``A_k``, ``B_k``, ``c``
+    ``preview_reference``         the cost's ``q_x``, ``p_term``, ``J_bar`` (and ``xi_err``)
+    (estimate)                    ``x0_dev``, the cost's ``r_du``
+    ``linearise_plan``            ``A_k``, ``B_k``, ``c``; every parameter above is
+                                  re-expressed about the new nominal
     ``propagate_uncertainty`` +
-    ``tighten``                   ``u_bound``, ``x_bound``
+    ``tighten``                   ``u_hi``, ``u_lo`` (with the trust region), ``x_rows``
     ``obstacle_terms``            ``n_x``, ``n_y``, ``g``
-    trust region                  ``U_bar``, ``trust`` (every iteration)
+    trust region                  ``u_hi``, ``u_lo``: the tighter of box and trust region
+                                  (every iteration)
     terminal level                ``sqrt_alpha`` (with a terminal set)
     ============================  ==========================================================
     """

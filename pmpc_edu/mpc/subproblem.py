@@ -13,8 +13,14 @@ subject to :math:`x_0 = \hat x`, :math:`x_{k+1} = A_k x_k + B_k F_k + c_k`
 the tightened thrust box :math:`|F_{k,j}| \le F_{max} - \kappa\sigma^u_{k,j}`
 (:eq:`eq-tightened-input`), the tightened state rows
 :math:`h_r^T x_k \le b_r - \kappa\sqrt{h_r^T\Sigma^x_k h_r}` (:eq:`eq-tightened-state`), a trust
-region :math:`|F_k - \bar F_k| \le \Delta`, and the obstacle terms (:eq:`eq-obstacle-hinge`,
-:eq:`eq-obstacle-halfplane`, :eq:`eq-obstacle-chance`). A *second-order* subproblem
+region :math:`|F_k - \tilde F_k| \le \Delta` about a centre :math:`\tilde F_k` (the nominal,
+clipped into the box), and the obstacle terms (:eq:`eq-obstacle-hinge`,
+:eq:`eq-obstacle-halfplane`, :eq:`eq-obstacle-chance`). The box and the trust region both bound
+each thrust, so the problem carries their intersection, one pair of rows
+:math:`\max(-b_{k,j}, \tilde F_{k,j} - \Delta) \le F_{k,j}
+\le \min(b_{k,j}, \tilde F_{k,j} + \Delta)` (:math:`b` the tightened bound): the solver
+factors 8N rows for them, not 16N; each row's multiplier belongs to whichever of the two
+bounds is the tighter (:meth:`Subproblem.duals`). A *second-order* subproblem
 (``second_order=True``) replaces the tracking cost's constant quadratic forms by a factor of
 the Hessian of the Lagrangian, curvature of the dynamics included
 (:meth:`Subproblem.write_hessian`).
@@ -54,8 +60,13 @@ _VO_CONE_ROWS = ("a_psi", "a_u", "a_v")
 __all__ = ["Subproblem"]
 
 #: The derived parameters, in the order they are refreshed: the cost's linear terms, the
-#: bounds, the obstacle rows and the trust region about the nominal.
-_REFRESHES = ("cost", "bounds", "obstacles", "trust")
+#: state rows' bounds, the obstacle rows and the thrust rows (box and trust region) about the
+#: nominal.
+_REFRESHES = ("cost", "bounds", "obstacles", "thrust")
+
+#: Relative distance below which the box's and the trust region's bound of a thrust count as
+#: the same (:meth:`Subproblem.duals` then gives the row's multiplier to the box).
+_TIE = 1e-9
 
 
 @dataclass
@@ -103,6 +114,7 @@ class Subproblem:
     _raw: dict = field(default_factory=dict, repr=False)
     #: the refreshes held back by :meth:`deferred` (None: every write refreshes at once)
     _pending: set | None = field(default=None, repr=False)
+    _box_binds: tuple | None = field(default=None, repr=False)
 
     def __post_init__(self):
         par = self.par
@@ -190,8 +202,9 @@ class Subproblem:
             "r_du": cp.Parameter((N, NF), name="r_du"),
             "p_term": cp.Parameter(NX + NF, name="p_term"),
             "J_bar": cp.Parameter(name="J_bar"),
-            "trust_centre": cp.Parameter((N, NF), name="trust_centre"),
-            "trust": cp.Parameter(nonneg=True, name="trust"),
+            # the thrust rows: the tighter of bound - F_bar (box) and centre - F_bar + Delta
+            "u_hi": cp.Parameter((N, NF), name="u_hi"),
+            "u_lo": cp.Parameter((N, NF), name="u_lo"),  # bound + F_bar, Delta - centre + F_bar
             # the nominal, for reading the absolute plan back (not part of the problem)
             "X_bar": cp.Parameter((N + 1, NX), name="X_bar"),
             "U_bar": cp.Parameter((N, NF), name="U_bar"),
@@ -203,13 +216,10 @@ class Subproblem:
                 # nominal (zero along a rollout)
                 "dynamics": [X[k + 1] == par["A"][k] @ X[k] + par["B"][k] @ U[k] + par["c"][k]
                              for k in range(N)],
-                "trust_hi": [U - par["trust_centre"] <= par["trust"]],
-                "trust_lo": [par["trust_centre"] - U <= par["trust"]]}
-        if input_bounds:  # |F_kj| <= F_max - margin_kj  (:eq:`eq-tightened-input`)
-            par["u_hi"] = cp.Parameter((N, NF), name="u_hi")  # bound - F_bar
-            par["u_lo"] = cp.Parameter((N, NF), name="u_lo")  # bound + F_bar
-            cons["box_hi"] = [U <= par["u_hi"]]
-            cons["box_lo"] = [-U <= par["u_lo"]]
+                # |F_kj| <= F_max - margin_kj (:eq:`eq-tightened-input`, with input_bounds)
+                # and |F_kj - centre_kj| <= Delta: their intersection, one pair of rows
+                "thrust_hi": [U <= par["u_hi"]],
+                "thrust_lo": [-U <= par["u_lo"]]}
         Qd, Rd = np.asarray(Q, float), np.asarray(R, float)
         # sum_k ||dU_bar_k + ddU_k||_R^2 = const + 2 (R dU_bar)'ddU + ddU' R ddU
         cost = par["J_bar"] + 2 * cp.sum(cp.multiply(par["r_du"], dU))
@@ -290,6 +300,13 @@ class Subproblem:
                    n_obs, obstacle_form, input_bounds, slack_weight, Qd.copy(), Rd.copy(),
                    np.array(P_f, float), H, second_order, terminal_slack_weight)
 
+    @property
+    def box_tighter(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Where the thrust box, not the trust region, is the tighter bound of a thrust row
+        (a tie counts as the box's): ``(upper, lower)``, (N, 4) bool each, for the rows as last
+        written; None without a box. :meth:`duals` splits the rows' multipliers by it."""
+        return self._box_binds
+
     # ------------------------------------------------------------------ typed writes
     def write_initial(self, x0, F_prev) -> None:
         """The current estimate x0 (6,) and the previous thrust F_prev (4,)."""
@@ -338,7 +355,7 @@ class Subproblem:
         self._raw.update(X_bar=X_bar, U_bar=U_bar, A=A, B=B)
         self.par["X_bar"].save_value(X_bar)
         self.par["U_bar"].save_value(U_bar)
-        self._refresh("cost", "bounds", "obstacles", "trust")
+        self._refresh(*_REFRESHES)
 
     def write_bounds(self, bounds) -> None:
         """The tightened bounds of a :class:`~pmpc_edu.mpc.stages.Bounds` (thrust box when the
@@ -348,7 +365,7 @@ class Subproblem:
         if self.n_state_rows:
             self._raw["x_bound"] = self._checked("x_bound", bounds.x_bound,
                                                  (self.N, self.n_state_rows))
-        self._refresh("bounds")
+        self._refresh("bounds", "thrust")
 
     def write_obstacles(self, terms) -> None:
         """Normals and offsets of an :class:`~pmpc_edu.mpc.stages.ObstacleTerms`
@@ -362,10 +379,14 @@ class Subproblem:
             self._refresh("obstacles")
 
     def write_trust_region(self, centre, radius: float) -> None:
-        """The box ``|U - centre| <= radius``."""
-        self._raw["trust"] = self._checked("trust centre", centre, (self.N, NF))
-        self._write("trust", radius)
-        self._refresh("trust")
+        """The box ``|U - centre| <= radius`` (needed before a solve: the thrust rows are the
+        trust region, intersected with the thrust box when the problem has one)."""
+        centre = self._checked("trust centre", centre, (self.N, NF))
+        radius = float(self._checked("trust radius", radius, ()))
+        if radius < 0:
+            raise ValueError(f"trust radius must be >= 0, got {radius!r}")
+        self._raw["trust"] = (centre, radius)
+        self._refresh("thrust")
 
     def write_hessian(self, factor) -> None:
         """The block-bidiagonal factor ``(P, P_N, O, rho)`` of
@@ -433,11 +454,36 @@ class Subproblem:
         J_bar = float((Q * e**2).sum() + (R * dU_bar**2).sum() + xi_err @ self.P_f @ xi_err)
         self.par["J_bar"].save_value(np.array(J_bar))
 
+    def _box(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The thrust box about the nominal, (bound - F_bar, bound + F_bar); None without one
+        (or before :meth:`write_bounds`)."""
+        raw = self._raw
+        if not self.input_bounds or raw["u_bound"] is None:
+            return None
+        return raw["u_bound"] - raw["U_bar"], raw["u_bound"] + raw["U_bar"]
+
+    def _refresh_thrust(self) -> None:
+        """The thrust rows about the nominal: per thrust, the tighter of the box's and the
+        trust region's bound (the intersection of two boxes is a box)."""
+        raw = self._raw
+        if raw["trust"] is None:
+            return
+        centre, radius = raw["trust"]
+        offset = centre - raw["U_bar"]
+        hi, lo = offset + radius, radius - offset
+        box = self._box()
+        if box is None:
+            self._box_binds = None
+        else:
+            # a tie (the trust region's edge on the box's, to rounding) counts as the box's
+            self._box_binds = tuple(b <= t + _TIE * (1.0 + np.abs(t))
+                                    for b, t in ((box[0], hi), (box[1], lo)))
+            hi, lo = np.minimum(hi, box[0]), np.minimum(lo, box[1])
+        self.par["u_hi"].save_value(hi)
+        self.par["u_lo"].save_value(lo)
+
     def _refresh_bounds(self) -> None:
         raw = self._raw
-        if self.input_bounds and raw["u_bound"] is not None:
-            self.par["u_hi"].save_value(raw["u_bound"] - raw["U_bar"])
-            self.par["u_lo"].save_value(raw["u_bound"] + raw["U_bar"])
         if self.n_state_rows and raw["x_bound"] is not None:
             self.par["x_rows"].save_value(raw["x_bound"] - raw["X_bar"][1:] @ self.H_state.T)
 
@@ -454,10 +500,6 @@ class Subproblem:
         if self.obstacle_form == "vo_cone":
             g = g - raw["a_psi"] * x[:, 2] - raw["a_u"] * x[:, 3] - raw["a_v"] * x[:, 4]
         self.par["g"].save_value(g)
-
-    def _refresh_trust(self) -> None:
-        if self._raw["trust"] is not None:
-            self.par["trust_centre"].save_value(self._raw["trust"] - self._raw["U_bar"])
 
     # ------------------------------------------------------------------ checks
     @staticmethod
@@ -496,7 +538,13 @@ class Subproblem:
         Lagrangian adds ``dual * (lhs - rhs)`` of every constraint, inequalities >= 0):
         ``dynamics`` (N, 6), ``initial`` (6,), ``box_hi``/``box_lo``/``trust_hi``/``trust_lo``
         (N, 4), ``state_rows`` (N, n_s), ``obstacles`` (n_obs, N), ``terminal`` (); None when
-        a value is missing."""
+        a value is missing.
+
+        A thrust row bounds by the tighter of the box and the trust region (the module's
+        notes); its multiplier is the box's where the box is the tighter (a tie included, to
+        a relative 1e-9) and
+        the trust region's elsewhere, the other's is zero: a valid pair of multipliers of the
+        problem with both rows, whose solution is the same."""
         out = {}
         for name, group in self.cons.items():
             vals = [c.dual_value for c in group]
@@ -508,6 +556,13 @@ class Subproblem:
                 out[name] = np.vstack([np.atleast_2d(v) for v in vals])
             else:
                 out[name] = np.array(vals[0], float)
+        hi, lo = out.pop("thrust_hi"), out.pop("thrust_lo")
+        if self._box_binds is None:
+            out["trust_hi"], out["trust_lo"] = hi, lo
+        else:
+            box_hi, box_lo = self._box_binds
+            out["box_hi"], out["trust_hi"] = np.where(box_hi, hi, 0.0), np.where(box_hi, 0.0, hi)
+            out["box_lo"], out["trust_lo"] = np.where(box_lo, lo, 0.0), np.where(box_lo, 0.0, lo)
         return out
 
     def kkt_residual(self, duals: dict) -> tuple[float, float]:
@@ -561,9 +616,9 @@ class Subproblem:
         gU -= term(np.einsum("kji,kj->ki", B, y))
         feas = [np.abs(val["c"]).max(initial=0.0), np.abs(val["x0_dev"]).max(initial=0.0)]
         comp, dual_feas = [0.0], [0.0]
-        if self.input_bounds:
+        if self._box() is not None:
             mu_hi, mu_lo = duals["box_hi"], duals["box_lo"]
-            u_hi, u_lo = par["u_hi"].value, par["u_lo"].value
+            u_hi, u_lo = self._box()
             gU += term(mu_hi) - term(mu_lo)
             feas.append(max(0.0, -u_hi.min(), -u_lo.min()))
             comp.append(max(np.abs(mu_hi * u_hi).max(), np.abs(mu_lo * u_lo).max()))
