@@ -17,6 +17,7 @@ Arrays are batched over leading axes: ``x`` (N, 6), ``F`` (N, 4) give ``A_d`` (N
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
@@ -30,8 +31,8 @@ from .model import (
 from .params import NF, NX, USVParams
 from .validation import check_positive
 
-__all__ = ["rk4_step", "rk4_rollout", "rk4_linearise", "rk4_hessian", "euler", "zoh",
-           "affine_term", "augment"]
+__all__ = ["rk4_step", "rk4_rollout", "rk4_linearise", "rk4_stages", "RK4Stages",
+           "rk4_hessian", "euler", "zoh", "affine_term", "augment"]
 
 
 def rk4_step(x, F, d, p: USVParams, Ts: float, substeps: int = 1) -> np.ndarray:
@@ -101,14 +102,92 @@ def rk4_rollout(x0, F, p: USVParams, Ts: float) -> np.ndarray:
     return np.array(rows)
 
 
-def rk4_linearise(x, F, p: USVParams, Ts: float):
+@dataclass(frozen=True)
+class RK4Stages:
+    r"""The four stages of RK4 steps, batched (what :func:`rk4_linearise` computes and
+    :func:`rk4_hessian` reuses at the same points).
+
+    With :math:`z = (x, F)`, stage j (j = 1..4, :math:`c = (0, \tfrac12, \tfrac12, 1)`) is
+    evaluated at :math:`y_j = x + c_jh\,k_{j-1}` (:math:`y_1 = x`).
+
+    Attributes
+    ----------
+    y : (4, ..., 6) array
+        Stage points :math:`y_j`.
+    k : (4, ..., 6) array
+        Slopes :math:`k_j = f_c(y_j, F)`.
+    A : (4, ..., 6, 6) array
+        State Jacobians :math:`A(y_j) = \partial f_c/\partial x` at the stage points.
+    Y : (4, ..., 6, 10) array
+        :math:`Y_j = \partial y_j/\partial z`.
+    dk : (4, ..., 6, 10) array
+        :math:`\partial k_j/\partial z = A(y_j)Y_j + [0\ B_c]`.
+    """
+
+    y: np.ndarray
+    k: np.ndarray
+    A: np.ndarray
+    Y: np.ndarray
+    dk: np.ndarray
+
+
+#: The RK4 nodes c_j and weights w_j (of k1 + 2 k2 + 2 k3 + k4).
+_NODES, _WEIGHTS = (0.0, 0.5, 0.5, 1.0), (1.0, 2.0, 2.0, 1.0)
+
+
+def _stage_pass(x, F, p: USVParams, Ts: float, keep: bool):
+    """The four RK4 stages (:func:`rk4_stages`): the weighted sums of the slopes and of their
+    z-derivatives, and the stages themselves when ``keep``."""
+    check_positive("Ts", Ts)
+    x = np.asarray(x, dtype=float)
+    F = np.asarray(F, dtype=float)
+    h = Ts
+    E = np.zeros(x.shape[:-1] + (NX, NX + NF))
+    E[..., :, :NX] = np.eye(NX)
+    tau = F @ thruster_matrix(p).T  # F is held over the step: one map for the four stages
+    B_c = disturbance_matrix(p)
+    stages = None
+    if keep:
+        nz = NX + NF
+        stages = RK4Stages(*(np.empty((4,) + x.shape[:-1] + tail) for tail in
+                             ((NX,), (NX,), (NX, NX), (NX, nz), (NX, nz))))
+    y, Y, k, dk = x, E, None, None
+    for j, (cj, wj) in enumerate(zip(_NODES, _WEIGHTS, strict=True)):
+        if k is not None:  # y_j = x + c_j h k_{j-1}
+            y = x + cj * h * k
+            Y = E + cj * h * dk
+        k, A = slopes_and_jacobian(y, tau, p)  # one pass: f_c(y_j) and A(y_j)
+        dk = A @ Y
+        dk[..., :, NX:] += B_c
+        if stages is not None:
+            stages.y[j], stages.k[j], stages.A[j], stages.Y[j], stages.dk[j] = y, k, A, Y, dk
+        if j == 0:
+            sum_k, sum_dk = k, dk
+        else:
+            sum_k, sum_dk = sum_k + wj * k, sum_dk + wj * dk
+    return x, sum_k, sum_dk, stages
+
+
+def rk4_stages(x, F, p: USVParams, Ts: float) -> RK4Stages:
+    r"""The stages of the RK4 steps from x (..., 6) with the total thrust F (..., 4) held, and
+    their derivatives in z = (x, F) by the chain rule (:func:`rk4_linearise`).
+
+    :math:`Y_1 = [I\ 0]`, :math:`Y_j = [I\ 0] + c_jh\,\partial k_{j-1}/\partial z`,
+    :math:`\partial k_j/\partial z = A(y_j)Y_j + [0\ B_c]` (the model is affine in F with
+    :math:`B_c` = :func:`~pmpc_edu.model.disturbance_matrix`).
+    """
+    return _stage_pass(x, F, p, Ts, keep=True)[3]
+
+
+def rk4_linearise(x, F, p: USVParams, Ts: float, *, stages: bool = False):
     r"""One RK4 step and its exact Jacobians, batched (:ref:`choice-discretisation`).
 
     With :math:`k_1 = f(x, F)`, :math:`k_2 = f(x + \tfrac h2 k_1, F)`,
     :math:`k_3 = f(x + \tfrac h2 k_2, F)`, :math:`k_4 = f(x + h k_3, F)` and
     :math:`x^+ = x + \tfrac h6(k_1 + 2k_2 + 2k_3 + k_4)`, the chain rule gives
     :math:`\partial k_{j}/\partial x = A(x_j)(I + c_j h\,\partial k_{j-1}/\partial x)` and
-    :math:`\partial k_{j}/\partial F = A(x_j)\,c_j h\,\partial k_{j-1}/\partial F + B`.
+    :math:`\partial k_{j}/\partial F = A(x_j)\,c_j h\,\partial k_{j-1}/\partial F + B`
+    (:func:`rk4_stages`).
 
     Parameters
     ----------
@@ -118,6 +197,8 @@ def rk4_linearise(x, F, p: USVParams, Ts: float):
         Total thrust input at each state (commanded thrust plus the disturbance estimate).
     p : USVParams
     Ts : float
+    stages : bool
+        Also return the :class:`RK4Stages` (for :func:`rk4_hessian` at the same points).
 
     Returns
     -------
@@ -127,41 +208,33 @@ def rk4_linearise(x, F, p: USVParams, Ts: float):
         df_d/dx.
     B_d : (N, 6, 4) array
         df_d/dF.
+    rk4 : RK4Stages
+        Only with ``stages=True``.
     """
-    check_positive("Ts", Ts)
-    x = np.asarray(x, dtype=float)
-    F = np.asarray(F, dtype=float)
-    h = Ts
-    eye = np.eye(NX)
-    tau = F @ thruster_matrix(p).T  # F is held over the step: one map for the four stages
-    B_c = np.broadcast_to(disturbance_matrix(p), x.shape[:-1] + (NX, NF))
-    k, dk_dx = slopes_and_jacobian(x, tau, p)  # stage 1: dk/dx = A(x), dk/dF = B
-    dk_dF = B_c
-    sum_k, sum_x, sum_F = k, dk_dx, dk_dF  # k1 + 2 k2 + 2 k3 + k4 and its derivatives
-    for cj, wj in ((0.5, 2.0), (0.5, 2.0), (1.0, 1.0)):  # stages 2-4: x_j = x + c_j h k_{j-1}
-        k, Aj = slopes_and_jacobian(x + cj * h * k, tau, p)
-        dk_dx = Aj @ (eye + cj * h * dk_dx)
-        dk_dF = Aj @ (cj * h * dk_dF) + B_c
-        sum_k, sum_x, sum_F = sum_k + wj * k, sum_x + wj * dk_dx, sum_F + wj * dk_dF
-    return x + (h / 6.0) * sum_k, eye + (h / 6.0) * sum_x, (h / 6.0) * sum_F
+    x, sum_k, sum_dk, st = _stage_pass(x, F, p, Ts, keep=stages)
+    h6 = Ts / 6.0
+    J = h6 * sum_dk  # d x+/dz - [I 0]
+    J[..., :, :NX] += np.eye(NX)
+    out = (x + h6 * sum_k, J[..., :, :NX], J[..., :, NX:])
+    return (*out, st) if stages else out
 
 
 def _weighted_hessian(mu, y) -> np.ndarray:
-    """Hessian (..., 6, 6) in the state of mu' f_c(y, F) (the model is affine in F, so this
-    is the whole second derivative): only the heading in the kinematics and the Coriolis
-    products v r, u r are nonlinear."""
+    """Hessian (..., 4, 4) in (psi, u, v, r), the only states f_c is nonlinear in, of
+    mu' f_c(y, F) (the model is affine in F, so this is the whole second derivative): only
+    the heading in the kinematics and the Coriolis products v r, u r are nonlinear."""
     psi, u, v = y[..., 2], y[..., 3], y[..., 4]
     c, s = np.cos(psi), np.sin(psi)
-    M = np.zeros(y.shape[:-1] + (NX, NX))
-    M[..., 2, 2] = mu[..., 0] * (-u * c + v * s) + mu[..., 1] * (-u * s - v * c)
-    M[..., 2, 3] = M[..., 3, 2] = -mu[..., 0] * s + mu[..., 1] * c
-    M[..., 2, 4] = M[..., 4, 2] = -mu[..., 0] * c - mu[..., 1] * s
-    M[..., 4, 5] = M[..., 5, 4] = mu[..., 3]
-    M[..., 3, 5] = M[..., 5, 3] = -mu[..., 4]
+    M = np.zeros(y.shape[:-1] + (4, 4))  # rows and columns: psi, u, v, r
+    M[..., 0, 0] = mu[..., 0] * (-u * c + v * s) + mu[..., 1] * (-u * s - v * c)
+    M[..., 0, 1] = M[..., 1, 0] = -mu[..., 0] * s + mu[..., 1] * c
+    M[..., 0, 2] = M[..., 2, 0] = -mu[..., 0] * c - mu[..., 1] * s
+    M[..., 2, 3] = M[..., 3, 2] = mu[..., 3]
+    M[..., 1, 3] = M[..., 3, 1] = -mu[..., 4]
     return M
 
 
-def rk4_hessian(x, F, lam, p: USVParams, Ts: float) -> np.ndarray:
+def rk4_hessian(x, F, lam, p: USVParams, Ts: float, stages: RK4Stages | None = None):
     r"""Second derivative of :math:`\lambda^T f_d(x, F)` in :math:`z = (x, F)`, batched
     (the curvature term of the Lagrangian of the dynamics constraints).
 
@@ -182,39 +255,26 @@ def rk4_hessian(x, F, lam, p: USVParams, Ts: float) -> np.ndarray:
         Weights of the N maps.
     p : USVParams
     Ts : float
+    stages : RK4Stages or None
+        The stages at (x, F) when already computed (``rk4_linearise(x, F, p, Ts,
+        stages=True)``); None computes them.
 
     Returns
     -------
     (N, 10, 10) array, symmetric.
     """
     check_positive("Ts", Ts)
-    x, F, lam = (np.asarray(a, dtype=float) for a in (x, F, lam))
+    lam = np.asarray(lam, dtype=float)
+    st = rk4_stages(x, F, p, Ts) if stages is None else stages
     h = Ts
-    batch = x.shape[:-1]
-    eye = np.zeros(batch + (NX, NX + NF))
-    eye[..., :, :NX] = np.eye(NX)
-    tau = F @ thruster_matrix(p).T  # held over the step, as in rk4_linearise
-    B_c = disturbance_matrix(p)
-    Y, Aj = [], []
-    y, Yj, k, dk = x, eye, None, None
-    for cj in (0.0, 0.5, 0.5, 1.0):
-        if k is not None:
-            y = x + cj * h * k
-            Yj = eye + cj * h * dk
-        k, A = slopes_and_jacobian(y, tau, p)  # one pass: f_c(y_j) and A(y_j)
-        dk = A @ Yj
-        dk[..., :, NX:] += B_c
-        Y.append(Yj)
-        Aj.append((A, y))
-    mu = [None] * 4
+    mu = np.empty(st.y.shape)
     mu[3] = (h / 6.0) * lam
-    mu[2] = (2 * h / 6.0) * lam + h * np.einsum("...ji,...j->...i", Aj[3][0], mu[3])
-    mu[1] = (2 * h / 6.0) * lam + 0.5 * h * np.einsum("...ji,...j->...i", Aj[2][0], mu[2])
-    mu[0] = (h / 6.0) * lam + 0.5 * h * np.einsum("...ji,...j->...i", Aj[1][0], mu[1])
-    H = np.zeros(batch + (NX + NF, NX + NF))
-    for j in range(4):
-        M = _weighted_hessian(mu[j], Aj[j][1])
-        H += np.swapaxes(Y[j], -1, -2) @ M @ Y[j]
+    mu[2] = (2 * h / 6.0) * lam + h * np.einsum("...ji,...j->...i", st.A[3], mu[3])
+    mu[1] = (2 * h / 6.0) * lam + 0.5 * h * np.einsum("...ji,...j->...i", st.A[2], mu[2])
+    mu[0] = (h / 6.0) * lam + 0.5 * h * np.einsum("...ji,...j->...i", st.A[1], mu[1])
+    M = _weighted_hessian(mu, st.y)  # (4, ..., 4, 4), all stages at once
+    Ys = st.Y[..., 2:, :]  # the rows of (psi, u, v, r)
+    H = np.sum(np.swapaxes(Ys, -1, -2) @ M @ Ys, axis=0)
     return 0.5 * (H + np.swapaxes(H, -1, -2))
 
 

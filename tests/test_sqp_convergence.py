@@ -226,6 +226,29 @@ def test_rk4_hessian_is_the_derivative_of_the_jacobians():
     np.testing.assert_allclose(H, np.swapaxes(H, 1, 2), atol=1e-14)
 
 
+def test_the_linearisations_stages_give_the_same_curvature():
+    """The RK4 stages kept by the linearisation give the Hessian and the curvature factor
+    that recomputing them gives (the SQP reuses them instead of a second pass)."""
+    p = load("paper").usv
+    rng = np.random.default_rng(3)
+    X, U, lam = rng.normal(size=(6, 6)), 10 * rng.normal(size=(5, 4)), rng.normal(size=(5, 6))
+    d = rng.normal(size=4)
+    x_next, A, B, st = rk4_linearise(X[:-1], U + d, p, 0.1, stages=True)
+    assert np.array_equal(st.y[0], X[:-1]) and st.Y.shape == (4, 5, 6, 10)
+    np.testing.assert_array_equal(rk4_hessian(X[:-1], U + d, lam, p, 0.1, st),
+                                  rk4_hessian(X[:-1], U + d, lam, p, 0.1))
+    kept = stages.linearise_plan(X, U, d, p, 0.1, stages=True)
+    plain = stages.linearise_plan(X, U, d, p, 0.1)
+    assert plain.rk4 is None and kept.rk4 is not None
+    np.testing.assert_array_equal(kept.A, plain.A)
+    cfg = load("paper").mpc
+    P_f = np.eye(10)
+    for a, b in zip(stages.lagrangian_factor(kept, lam, cfg.Q, cfg.R, P_f, d, p, 0.1),
+                    stages.lagrangian_factor(plain, lam, cfg.Q, cfg.R, P_f, d, p, 0.1),
+                    strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_reduced_gauss_newton_hessian_is_the_subproblems(scenario):
     """Without multipliers the second-order subproblem is the Gauss-Newton one written in the
     thrusts: both give the same first step."""

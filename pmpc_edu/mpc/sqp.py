@@ -497,7 +497,8 @@ class SQPController:
         with clock("linearise"):
             if X_bar is None:
                 X_bar = stages.rollout(ctx.x_hat, U_bar, ctx.d_hat, self.p, self.Ts)
-            lin = stages.linearise_plan(X_bar, U_bar, ctx.d_hat, self.p, self.Ts)
+            lin = stages.linearise_plan(X_bar, U_bar, ctx.d_hat, self.p, self.Ts,
+                                        stages=self.sub.second_order)  # kept for the curvature
         with clock("covariance"):
             unc = (stages.propagate_uncertainty(lin, ctx.P_hat, self.Q_xi, self.R, self.P_f,
                                                 self.scenario.noise.W_d, **self._filter_noise)

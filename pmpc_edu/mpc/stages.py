@@ -40,7 +40,14 @@ from ..covariance import (
     estimator_recursion,
     riccati_recursion,
 )
-from ..discretize import affine_term, augment, rk4_hessian, rk4_linearise, rk4_rollout
+from ..discretize import (
+    RK4Stages,
+    affine_term,
+    augment,
+    rk4_hessian,
+    rk4_linearise,
+    rk4_rollout,
+)
 from ..model import inertial_velocity
 from ..params import NF, NX
 from ..reference import wrap_angle
@@ -103,6 +110,9 @@ class Linearisation:
     B : (N, 6, 4) array
     c : (N, 6) array
         Affine terms (they carry :math:`B_k\hat d`).
+    rk4 : RK4Stages or None
+        The RK4 stages along the plan, kept for the curvature (:func:`lagrangian_factor`)
+        when asked for (``linearise_plan(..., stages=True)``).
     """
 
     X_bar: np.ndarray
@@ -110,6 +120,7 @@ class Linearisation:
     A: np.ndarray
     B: np.ndarray
     c: np.ndarray
+    rk4: RK4Stages | None = None
 
 
 @dataclass(frozen=True)
@@ -245,12 +256,13 @@ def rollout(x_hat, U, d_hat, p, Ts: float) -> np.ndarray:
     return rk4_rollout(x_hat, np.asarray(U, float) + d_hat, p, Ts)
 
 
-def linearise_plan(X_bar, U_bar, d_hat, p, Ts: float) -> Linearisation:
+def linearise_plan(X_bar, U_bar, d_hat, p, Ts: float, stages: bool = False) -> Linearisation:
     """Exact RK4 Jacobians along the nominal plan (:eq:`eq-rk4-jacobian`) and the affine terms
-    :math:`c_k = f_d(\\bar x_k, \\bar F_k + \\hat d) - A_k\\bar x_k - B_k\\bar F_k`."""
-    x_next, A, B = rk4_linearise(X_bar[:-1], U_bar + d_hat, p, Ts)
+    :math:`c_k = f_d(\\bar x_k, \\bar F_k + \\hat d) - A_k\\bar x_k - B_k\\bar F_k`;
+    ``stages=True`` keeps the RK4 stages for the curvature at the same points."""
+    x_next, A, B, *rk4 = rk4_linearise(X_bar[:-1], U_bar + d_hat, p, Ts, stages=stages)
     c = affine_term(X_bar[1:], A, B, X_bar[:-1], U_bar)
-    return Linearisation(X_bar, U_bar, A, B, c)
+    return Linearisation(X_bar, U_bar, A, B, c, rk4[0] if rk4 else None)
 
 
 def no_uncertainty(N: int) -> Uncertainty:
@@ -572,7 +584,7 @@ def lagrangian_factor(lin: Linearisation, lam, Q, R, P_f, d_hat, p, Ts: float, a
     D[N, NX:, NX:] = np.eye(NF)  # placeholder block of the absent F_N
     H = None
     if lam is not None:
-        H = rk4_hessian(lin.X_bar[:-1], lin.U_bar + d_hat, lam, p, Ts)
+        H = rk4_hessian(lin.X_bar[:-1], lin.U_bar + d_hat, lam, p, Ts, lin.rk4)
         H[0, :NX, :] = H[0, :, :NX] = 0.0  # x_0 is fixed: its curvature is irrelevant
     AB = np.concatenate([A, B], axis=2)  # (N, 6, 10)
     AB[0, :, :NX] = 0.0  # x_1 = B_0 F_0 (+ const): the penalty never involves the fixed x_0
