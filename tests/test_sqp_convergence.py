@@ -283,3 +283,56 @@ def test_second_order_with_obstacles_rows_and_terminal_set(name, form, terminal_
         assert not np.any(res.fallback)
         its[so] = int(np.sum(res.iterations))
     assert its[True] <= its[False]
+
+
+def test_bounds_without_covariance_are_computed_once_and_read_only(scenario):
+    """Without covariance terms the tightened bounds do not depend on the nominal: every
+    linearisation of a step (and of later steps) shares one read-only copy, equal to what
+    tightening them again gives; a new formulation gets its own."""
+    ctrl = SQPController(scenario, Formulation.traditional(), max_iter=4)
+    seen = []
+    orig = ctrl._linearise
+
+    def spy(*a, **k):
+        at = orig(*a, **k)
+        seen.append(at)
+        return at
+
+    ctrl._linearise = spy
+    x = _off_path(scenario, 10.0, 3.0)
+    ctrl.reset(F_prev=F_SS)
+    ctrl.step(x, None, None, 10.0)
+    ctrl.step(x, None, None, 10.1)
+    assert len(seen) >= 3
+    assert all(at.bounds is seen[0].bounds and at.unc is seen[0].unc for at in seen)
+    fresh = ctrl._tighten(stages.no_uncertainty(ctrl.N))
+    np.testing.assert_array_equal(seen[0].bounds.u_bound, fresh.u_bound)
+    with pytest.raises(ValueError, match="read-only"):
+        seen[0].bounds.margins_u[0, 0] = 1.0
+    ctrl.set_formulation(dataclasses.replace(ctrl.formulation, eps=0.2))
+    ctrl.step(x, None, None, 10.2)
+    assert seen[-1].bounds is not seen[0].bounds
+
+
+def test_merit_is_recomputed_only_where_the_nominal_moves_it(scenario):
+    """The merit of a plan judged about two nominals: equal without active obstacles or
+    moving margins (so the SQP keeps it); with a chance-constrained obstacle, whose margins
+    follow the covariance along the nominal, different (so the SQP recomputes it)."""
+    from pmpc_edu.obstacles import Obstacle
+
+    x = _off_path(scenario, 10.0, 3.0)
+    x[3] = 1.0  # surging at 1 m/s
+    ahead = x[:2] + 2.0 * np.array([np.cos(x[2]), np.sin(x[2])])  # on the vessel's course
+    buoy = Obstacle("buoy", ahead, np.zeros(2), 0.5, 1e3, 0.5)
+    for obstacles, form, moves in (((), "penalty", False), ((buoy,), "chance", True)):
+        sc = scenario.replace(obstacles=obstacles)
+        ctrl = SQPController(sc, Formulation.paper(obstacles=form), max_iter=1)
+        ctrl.reset(F_prev=F_SS)
+        ctx = ctrl._context(x, 0.05 * np.eye(6), D_HAT, 10.0)
+        assert ctrl._merit_moves(ctx) is moves
+        U1 = np.tile(F_SS, (ctrl.N, 1))
+        U2 = U1 + 5.0
+        X1, X2 = (stages.rollout(x, U, D_HAT, sc.usv, sc.mpc.Ts) for U in (U1, U2))
+        at1, at2 = (ctrl._linearise(ctx, U, sqp._Clock(), X) for U, X in ((U1, X1), (U2, X2)))
+        same = ctrl._merit(U2, X2, ctx, at1) == ctrl._merit(U2, X2, ctx, at2)
+        assert same is (not moves)

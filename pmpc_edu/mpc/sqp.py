@@ -384,8 +384,9 @@ class SQPController:
                         if kkt <= self.kkt_tol:
                             status = "converged"
                             break
-                    # margins moved with the nominal: compare like with like
-                    merit_best = self._merit(best.U, best.X, ctx, at)
+                    # margins and obstacle terms moved with the nominal: like with like
+                    if self._merit_moves(ctx):
+                        merit_best = self._merit(best.U, best.X, ctx, at)
                 if self.sub.second_order:  # only for a QP that will be solved
                     if best is not None:
                         duals = best.duals
@@ -493,19 +494,19 @@ class SQPController:
     def _linearise(self, ctx: StepContext, U_bar, clock: _Clock, X_bar=None) -> Linearised:
         """Steps 1-5 about the nominal U_bar (X_bar: its rollout, when known), and their
         parameter writes."""
-        f, cfg = self.formulation, self.scenario.mpc
+        f = self.formulation
         with clock("linearise"):
             if X_bar is None:
                 X_bar = stages.rollout(ctx.x_hat, U_bar, ctx.d_hat, self.p, self.Ts)
             lin = stages.linearise_plan(X_bar, U_bar, ctx.d_hat, self.p, self.Ts,
                                         stages=self.sub.second_order)  # kept for the curvature
         with clock("covariance"):
-            unc = (stages.propagate_uncertainty(lin, ctx.P_hat, self.Q_xi, self.R, self.P_f,
-                                                self.scenario.noise.W_d, **self._filter_noise)
-                   if f.covariance else stages.no_uncertainty(self.N))
-            bounds = stages.tighten(unc, f.tightening, f.eps, cfg.F_max, self.H_state,
-                                    self.b_state, f.input_bounds, joint=f.joint,
-                                    thrust_margin=f.thrust_margin, W_d=self.scenario.noise.W_d)
+            if f.covariance:
+                unc = stages.propagate_uncertainty(lin, ctx.P_hat, self.Q_xi, self.R, self.P_f,
+                                                   self.scenario.noise.W_d, **self._filter_noise)
+                bounds = self._tighten(unc)
+            else:
+                unc, bounds = self._fixed_bounds()
         with clock("parameters"):
             kappa = f.tightening.kappa(f.eps) if f.obstacles == "chance" else 0.0
             terms = stages.obstacle_terms(X_bar, self.obstacles, ctx.activation, f.obstacles,
@@ -517,12 +518,40 @@ class SQPController:
                 self.sub.write_obstacles(terms)
         return Linearised(lin, unc, bounds, terms)
 
+    def _tighten(self, unc: stages.Uncertainty) -> stages.Bounds:
+        """The formulation's tightened bounds for the uncertainty ``unc`` (step 4)."""
+        f = self.formulation
+        return stages.tighten(unc, f.tightening, f.eps, self.scenario.mpc.F_max, self.H_state,
+                              self.b_state, f.input_bounds, joint=f.joint,
+                              thrust_margin=f.thrust_margin, W_d=self.scenario.noise.W_d)
+
+    def _fixed_bounds(self) -> tuple[stages.Uncertainty, stages.Bounds]:
+        """Without covariance terms the uncertainty is zero and the bounds do not depend on
+        the nominal: computed once per formulation (read-only arrays, shared by the steps)."""
+        cached = getattr(self, "_fixed", None)
+        if cached is None or cached[0] is not self.formulation:
+            unc = stages.no_uncertainty(self.N)
+            bounds = self._tighten(unc)
+            for part in (unc, bounds):
+                for value in vars(part).values():
+                    if isinstance(value, np.ndarray):
+                        value.setflags(write=False)
+            self._fixed = cached = (self.formulation, unc, bounds)
+        return cached[1], cached[2]
+
     def _centre(self, U_bar, at: Linearised) -> np.ndarray:
         """Trust-region centre: the nominal projected into the tightened box, so a margin that
         grew since the nominal was planned cannot make the QP infeasible."""
         if not self.formulation.input_bounds:
             return U_bar
         return fallback.clip_to_box(U_bar, at.bounds.u_bound)
+
+    def _merit_moves(self, ctx: StepContext) -> bool:
+        """Whether a plan's merit depends on the nominal it is judged about: through the
+        terms of an active obstacle, or the state rows' margins when the covariance (and so
+        the margins) moves with the nominal."""
+        return bool(np.any(ctx.activation.active)) or (
+            self.H_state is not None and self.formulation.covariance)
 
     def _merit(self, U, X, ctx: StepContext, at: Linearised) -> float:
         """True cost of a plan along its nonlinear rollout X (:eq:`eq-sqp-merit`): the NLP
