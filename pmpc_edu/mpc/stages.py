@@ -566,22 +566,8 @@ def lagrangian_factor(lin: Linearisation, lam, Q, R, P_f, d_hat, p, Ts: float, a
         The weight of the curvature and the penalty used.
     """
     A, B = lin.A, lin.B
-    N, nz = B.shape[0], NX + NF
-    Qd, Rd = np.asarray(Q, float), np.asarray(R, float)
-    Pf = 0.5 * (P_f + P_f.T)
-    # W: block diagonal D (N + 1 blocks of 10; the last one's F part unused) and sub-diagonal E
-    D = np.zeros((N + 1, nz, nz))
-    E = np.zeros((N, nz, nz))  # E[k] = d2/dz_{k+1} dz_k
-    D[0, :NX, :NX] = np.eye(NX)
-    D[1:N, np.arange(NX), np.arange(NX)] = 2.0 * Qd
-    iu = NX + np.arange(NF)
-    D[:N, iu, iu] += 2.0 * Rd
-    D[:N - 1, iu, iu] += 2.0 * Rd
-    E[:N - 1, iu, iu] = -2.0 * Rd
-    D[N, :NX, :NX] = 2.0 * Pf[:NX, :NX]
-    D[N - 1, NX:, NX:] += 2.0 * Pf[NX:, NX:]
-    E[N - 1, :NX, NX:] = 2.0 * Pf[:NX, NX:]
-    D[N, NX:, NX:] = np.eye(NF)  # placeholder block of the absent F_N
+    N = B.shape[0]
+    D, E, scale = _tracking_hessian(N, *(np.asarray(a, float).tobytes() for a in (Q, R, P_f)))
     H = None
     if lam is not None:
         H = rk4_hessian(lin.X_bar[:-1], lin.U_bar + d_hat, lam, p, Ts, lin.rk4)
@@ -589,7 +575,6 @@ def lagrangian_factor(lin: Linearisation, lam, Q, R, P_f, d_hat, p, Ts: float, a
     AB = np.concatenate([A, B], axis=2)  # (N, 6, 10)
     AB[0, :, :NX] = 0.0  # x_1 = B_0 F_0 (+ const): the penalty never involves the fixed x_0
     CtC_diag = np.einsum("kai,kaj->kij", AB, AB)
-    scale = max(float(np.abs(D).max()), 1.0)
     # (curvature weight, penalty) to try: the exact Hessian with a growing penalty, then the
     # curvature halved (far from a solution the Hessian need not be PD on the feasible steps),
     # at last Gauss-Newton (beta = 0, PD without a penalty)
@@ -615,6 +600,33 @@ def lagrangian_factor(lin: Linearisation, lam, Q, R, P_f, d_hat, p, Ts: float, a
     P = c * np.swapaxes(L_d[:N], 1, 2)
     O = c * np.swapaxes(L_o, 1, 2)
     return P, c * L_d[N, :NX, :NX].T, O, beta, rho
+
+
+@functools.lru_cache(maxsize=16)
+def _tracking_hessian(N: int, Q: bytes, R: bytes, P_f: bytes):
+    """The tracking cost's Hessian W in the stage variables (:func:`lagrangian_factor`):
+    diagonal blocks D (N + 1, 10, 10; the last one's F part a placeholder identity) and
+    sub-diagonal blocks E (N, 10, 10), E[k] = d2/dz_{k+1} dz_k, and its scale
+    max(1, max|D|); from the weights' bytes, computed once per controller (read-only)."""
+    Qd, Rd = np.frombuffer(Q), np.frombuffer(R)
+    P = np.frombuffer(P_f).reshape(NX + NF, NX + NF)
+    Pf = 0.5 * (P + P.T)
+    nz = NX + NF
+    D = np.zeros((N + 1, nz, nz))
+    E = np.zeros((N, nz, nz))
+    D[0, :NX, :NX] = np.eye(NX)
+    D[1:N, np.arange(NX), np.arange(NX)] = 2.0 * Qd
+    iu = NX + np.arange(NF)
+    D[:N, iu, iu] += 2.0 * Rd
+    D[:N - 1, iu, iu] += 2.0 * Rd
+    E[:N - 1, iu, iu] = -2.0 * Rd
+    D[N, :NX, :NX] = 2.0 * Pf[:NX, :NX]
+    D[N - 1, NX:, NX:] += 2.0 * Pf[NX:, NX:]
+    E[N - 1, :NX, NX:] = 2.0 * Pf[:NX, NX:]
+    D[N, NX:, NX:] = np.eye(NF)  # placeholder block of the absent F_N
+    D.setflags(write=False)
+    E.setflags(write=False)
+    return D, E, max(float(np.abs(D).max()), 1.0)
 
 
 @functools.lru_cache(maxsize=16)
