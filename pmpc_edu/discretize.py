@@ -122,6 +122,8 @@ class RK4Stages:
         :math:`Y_j = \partial y_j/\partial z`.
     dk : (4, ..., 6, 10) array
         :math:`\partial k_j/\partial z = A(y_j)Y_j + [0\ B_c]`.
+    F : (..., 4) array
+        The total thrust held over the steps (with ``y[0]``, the points the stages are of).
     """
 
     y: np.ndarray
@@ -129,6 +131,7 @@ class RK4Stages:
     A: np.ndarray
     Y: np.ndarray
     dk: np.ndarray
+    F: np.ndarray
 
 
 #: The RK4 nodes c_j and weights w_j (of k1 + 2 k2 + 2 k3 + k4).
@@ -150,7 +153,7 @@ def _stage_pass(x, F, p: USVParams, Ts: float, keep: bool):
     if keep:
         nz = NX + NF
         stages = RK4Stages(*(np.empty((4,) + x.shape[:-1] + tail) for tail in
-                             ((NX,), (NX,), (NX, NX), (NX, nz), (NX, nz))))
+                             ((NX,), (NX,), (NX, NX), (NX, nz), (NX, nz))), F.copy())
     y, Y, k, dk = x, E, None, None
     for j, (cj, wj) in enumerate(zip(_NODES, _WEIGHTS, strict=True)):
         if k is not None:  # y_j = x + c_j h k_{j-1}
@@ -257,7 +260,7 @@ def rk4_hessian(x, F, lam, p: USVParams, Ts: float, stages: RK4Stages | None = N
     Ts : float
     stages : RK4Stages or None
         The stages at (x, F) when already computed (``rk4_linearise(x, F, p, Ts,
-        stages=True)``); None computes them.
+        stages=True)``); None computes them. Stages of other points are a ValueError.
 
     Returns
     -------
@@ -265,7 +268,12 @@ def rk4_hessian(x, F, lam, p: USVParams, Ts: float, stages: RK4Stages | None = N
     """
     check_positive("Ts", Ts)
     lam = np.asarray(lam, dtype=float)
-    st = rk4_stages(x, F, p, Ts) if stages is None else stages
+    if stages is None:
+        st = rk4_stages(x, F, p, Ts)
+    elif np.array_equal(stages.y[0], x) and np.array_equal(stages.F, F):
+        st = stages
+    else:
+        raise ValueError("stages: computed at other points than (x, F)")
     h = Ts
     mu = np.empty(st.y.shape)
     mu[3] = (h / 6.0) * lam

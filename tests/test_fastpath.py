@@ -155,7 +155,7 @@ def test_infeasible_maps_like_cvxpy():
     """An empty thrust box (u_bound < 0): both paths say "infeasible" and clear the plan."""
     _, ctrl = _primed()
     fast = _fast(ctrl)
-    for name in ("u_hi", "u_lo"):  # the box in deviations: bound -/+ the nominal
+    for name in ("u_hi", "u_lo"):  # the thrust rows (box and trust region) in deviations
         ctrl.sub.par[name].value = -np.ones_like(ctrl.sub.par[name].value)
     ok_ref, st_ref = _cvxpy(ctrl)
     status, _ = fast.solve()

@@ -107,7 +107,8 @@ def test_infeasible_and_limit_statuses(solver):
     backend, sub = QPSolverBackend(solver), ctrl.sub
     first = backend.solve(sub)
     assert first.ok and first.status == "optimal" and first.solver_status
-    bound = {k: sub.par[k].value.copy() for k in ("u_hi", "u_lo")}  # the box in deviations
+    # the thrust rows (box and trust region) in deviations
+    bound = {k: sub.par[k].value.copy() for k in ("u_hi", "u_lo")}
     for k in bound:
         sub.par[k].value = -np.ones_like(bound[k])
     out = backend.solve(sub)

@@ -237,6 +237,8 @@ def test_the_linearisations_stages_give_the_same_curvature():
     assert np.array_equal(st.y[0], X[:-1]) and st.Y.shape == (4, 5, 6, 10)
     np.testing.assert_array_equal(rk4_hessian(X[:-1], U + d, lam, p, 0.1, st),
                                   rk4_hessian(X[:-1], U + d, lam, p, 0.1))
+    with pytest.raises(ValueError, match="stages"):  # stages of other points are refused
+        rk4_hessian(X[:-1], U, lam, p, 0.1, st)
     kept = stages.linearise_plan(X, U, d, p, 0.1, stages=True)
     plain = stages.linearise_plan(X, U, d, p, 0.1)
     assert plain.rk4 is None and kept.rk4 is not None
@@ -309,6 +311,9 @@ def test_bounds_without_covariance_are_computed_once_and_read_only(scenario):
     np.testing.assert_array_equal(seen[0].bounds.u_bound, fresh.u_bound)
     with pytest.raises(ValueError, match="read-only"):
         seen[0].bounds.margins_u[0, 0] = 1.0
+    r = ctrl.step(x, None, None, 10.15)  # a step's result holds copies: the user's to change
+    r.margins_u[0, 0] = r.Sigma_x[0, 0, 0] = 1.0
+    assert seen[0].bounds.margins_u[0, 0] == 0.0 and seen[0].unc.Sigma_x[0, 0, 0] == 0.0
     ctrl.set_formulation(dataclasses.replace(ctrl.formulation, eps=0.2))
     ctrl.step(x, None, None, 10.2)
     assert seen[-1].bounds is not seen[0].bounds

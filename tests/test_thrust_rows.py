@@ -19,7 +19,7 @@ from pmpc_edu.mpc.subproblem import Subproblem
 N = 5
 
 
-def _data(rng, tie: bool):
+def _data(rng, tie: bool, outside: bool = False):
     Q, R = rng.uniform(1.0, 3.0, 6), rng.uniform(0.1, 0.5, 4)
     M = rng.normal(size=(10, 10))
     P_f = M @ M.T + np.eye(10)
@@ -33,6 +33,9 @@ def _data(rng, tie: bool):
     b = rng.uniform(3.0, 6.0, (N, 4))  # tightened box |F| <= b
     radius = 2.5
     centre = np.clip(U_bar, -b, b)
+    if outside:  # a centre half a radius outside the box (the rows' public API allows it)
+        centre = np.where(rng.uniform(size=(N, 4)) < 0.5, b, -b) * 1.0
+        centre += np.sign(centre) * 0.5 * radius
     if tie:  # the trust region's edges on the box's at every thrust, but for 1e-12 b
         centre = (1 - 1e-12) * np.where(rng.uniform(size=(N, 4)) < 0.5, b, -b)
         centre -= np.sign(centre) * radius
@@ -89,6 +92,20 @@ def test_one_pair_of_rows_solves_the_problem_with_both(seed, backend):
     # the solver is given one pair of rows per thrust: 8N inequalities in all
     data, _, _ = sub.problem.get_problem_data(cp.CLARABEL)
     assert data["dims"].nonneg == 2 * N * 4
+
+
+@pytest.mark.parametrize("seed", [5, 6])
+def test_a_centre_outside_the_box(seed):
+    """The trust region half outside the box: the rows are the overlap, the same plan and
+    the same multipliers as with both pairs of rows."""
+    d = _data(np.random.default_rng(seed), tie=False, outside=True)
+    F_ref, (box_hi, box_lo), (tr_hi, tr_lo) = _independent(d)
+    _, out = _ours(d, "clarabel")
+    np.testing.assert_allclose(out.U, F_ref, atol=1e-6)
+    for name, want in (("box_hi", box_hi), ("box_lo", box_lo), ("trust_hi", tr_hi),
+                       ("trust_lo", tr_lo)):
+        np.testing.assert_allclose(out.duals[name], want, atol=1e-5 * max(1.0, want.max()),
+                                   err_msg=name)
 
 
 def test_coinciding_bounds_give_the_multiplier_to_the_box():

@@ -598,9 +598,11 @@ class SQPController:
         slack = 0.0
         if self.formulation.terminal_set and not is_fallback:
             slack = stages.terminal_excess(U, X, ctx.reference, self.P_f, ctx.sqrt_alpha)
+        unc, bounds = at.unc, at.bounds  # copies: without covariance they are shared
         return StepResult(
-            F=U[0].copy(), X=X, U=U, dU=dU, Sigma_x=at.unc.Sigma_x, Sigma_u=at.unc.Sigma_u,
-            margins_u=at.bounds.margins_u, margins_x=at.bounds.margins_x, status=status,
+            F=U[0].copy(), X=X, U=U, dU=dU, Sigma_x=unc.Sigma_x.copy(),
+            Sigma_u=unc.Sigma_u.copy(), margins_u=bounds.margins_u.copy(),
+            margins_x=bounds.margins_x.copy(), status=status,
             solver_status="" if out is None else out.status, iterations=it,
             solve_time=solve_time, wall_time=time.perf_counter() - t0, fallback=is_fallback,
             cost=cost, cov_cost=float(at.unc.J_v), obstacle_active=ctx.activation.active,

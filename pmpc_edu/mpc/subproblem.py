@@ -18,9 +18,9 @@ clipped into the box), and the obstacle terms (:eq:`eq-obstacle-hinge`,
 :eq:`eq-obstacle-halfplane`, :eq:`eq-obstacle-chance`). The box and the trust region both bound
 each thrust, so the problem carries their intersection, one pair of rows
 :math:`\max(-b_{k,j}, \tilde F_{k,j} - \Delta) \le F_{k,j}
-\le \min(b_{k,j}, \tilde F_{k,j} + \Delta)` (:math:`b` the tightened bound): the solver
-factors 8N rows for them, not 16N; each row's multiplier belongs to whichever of the two
-bounds is the tighter (:meth:`Subproblem.duals`). A *second-order* subproblem
+\le \min(b_{k,j}, \tilde F_{k,j} + \Delta)` (:math:`b` the tightened bound): with the box
+the solver factors 8N rows for them, not 16N; each row's multiplier belongs to whichever of
+the two bounds is the tighter (:meth:`Subproblem.duals`). A *second-order* subproblem
 (``second_order=True``) replaces the tracking cost's constant quadratic forms by a factor of
 the Hessian of the Lagrangian, curvature of the dynamics included
 (:meth:`Subproblem.write_hessian`).
@@ -304,7 +304,9 @@ class Subproblem:
     def box_tighter(self) -> tuple[np.ndarray, np.ndarray] | None:
         """Where the thrust box, not the trust region, is the tighter bound of a thrust row
         (a tie counts as the box's): ``(upper, lower)``, (N, 4) bool each, for the rows as last
-        written; None without a box. :meth:`duals` splits the rows' multipliers by it."""
+        written; None without a box. :meth:`duals` splits the rows' multipliers by it, so it
+        must be read after a solve and before the next write of bounds or trust region (as
+        every backend does)."""
         return self._box_binds
 
     # ------------------------------------------------------------------ typed writes
@@ -544,7 +546,9 @@ class Subproblem:
         notes); its multiplier is the box's where the box is the tighter (a tie included, to
         a relative 1e-9) and
         the trust region's elsewhere, the other's is zero: a valid pair of multipliers of the
-        problem with both rows, whose solution is the same."""
+        problem with both rows, whose solution is the same. The split is by the rows as last
+        written (:attr:`box_tighter`): call this after a solve and before the next write of
+        the bounds or the trust region (the backends do; their ``QPSolution.duals`` keep it)."""
         out = {}
         for name, group in self.cons.items():
             vals = [c.dual_value for c in group]
