@@ -151,6 +151,19 @@ def test_unknown_setting_is_refused(solver):
         QPSolverBackend(solver, {"no_such_setting": 1.0}).solve(ctrl.sub)
 
 
+def test_piqp_kkt_solver_by_name():
+    """PIQP's KKT solver is set by its name (default the condensed one); another name is
+    taken, an unknown one refused, and both give the same QP solution."""
+    _need("piqp")
+    _, ctrl = _primed("clarabel")
+    assert qpsolvers.PIQPPath.DEFAULTS["kkt_solver"] == "sparse_ldlt_cond"
+    cond = QPSolverBackend("piqp").solve(ctrl.sub)
+    plain = QPSolverBackend("piqp", {"kkt_solver": "sparse_ldlt"}).solve(ctrl.sub)
+    assert cond.ok and plain.ok and np.max(np.abs(cond.U - plain.U)) <= 1e-7
+    with pytest.raises(ValueError, match="kkt_solver must be one of"):
+        QPSolverBackend("piqp", {"kkt_solver": "sparse_qr"}).solve(ctrl.sub)
+
+
 def test_registry_and_bad_names():
     assert list(BACKENDS)[:2] == ["clarabel", "cvxpy"]  # Clarabel stays the default
     for name in qpsolvers.AVAILABLE:

@@ -328,8 +328,13 @@ class PIQPPath(QPPath):
     name, module = "piqp", "piqp"
     #: The Ruiz scaling of the first data is kept for the updates
     #: (``preconditioner_reuse_on_update``): measured at N = 20 on the paper loop, the same
-    #: iterations per QP (15 real-time, 8-9 converged) and 0.08-0.16 ms less per update.
-    DEFAULTS = {"eps_abs": 1e-8, "eps_rel": 1e-9, "preconditioner_reuse_on_update": True}
+    #: iterations per QP (15 real-time, 8-9 converged) and 0.08-0.16 ms less per update. The
+    #: KKT systems are solved with both the equality and the inequality rows condensed
+    #: (``kkt_solver``, given by its name: a ``piqp.KKTSolver`` member): on the converged
+    #: deterministic loop the same iterations and plans (to 1e-12 N) as ``sparse_ldlt``, and
+    #: 8-9 % less time per QP at N = 20 and 60.
+    DEFAULTS = {"eps_abs": 1e-8, "eps_rel": 1e-9, "preconditioner_reuse_on_update": True,
+                "kkt_solver": "sparse_ldlt_cond"}
 
     def _compile(self) -> None:
         super()._compile()
@@ -357,6 +362,13 @@ class PIQPPath(QPPath):
         for key, val in self._options().items():
             if not hasattr(self._solver.settings, key):
                 raise ValueError(f"settings: PIQP has no setting {key!r}")
+            if key == "kkt_solver" and isinstance(val, str):
+                names = [k for k in dir(piqp.KKTSolver) if not k.startswith("_")
+                         and k not in ("name", "value")]
+                if val not in names:
+                    raise ValueError(f"settings: kkt_solver must be one of {names}, "
+                                     f"got {val!r}")
+                val = getattr(piqp.KKTSolver, val)
             setattr(self._solver.settings, key, val)
         z = self.n_eq
         self._solver.setup(P, q, A_eq, b[:z], A_in, None, b[z:])
