@@ -363,12 +363,11 @@ class PIQPPath(QPPath):
             if not hasattr(self._solver.settings, key):
                 raise ValueError(f"settings: PIQP has no setting {key!r}")
             if key == "kkt_solver" and isinstance(val, str):
-                names = [k for k in dir(piqp.KKTSolver) if not k.startswith("_")
-                         and k not in ("name", "value")]
-                if val not in names:
-                    raise ValueError(f"settings: kkt_solver must be one of {names}, "
+                members = piqp.KKTSolver.__members__
+                if val not in members:
+                    raise ValueError(f"settings: kkt_solver must be one of {list(members)}, "
                                      f"got {val!r}")
-                val = getattr(piqp.KKTSolver, val)
+                val = members[val]
             setattr(self._solver.settings, key, val)
         z = self.n_eq
         self._solver.setup(P, q, A_eq, b[:z], A_in, None, b[z:])

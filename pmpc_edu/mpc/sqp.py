@@ -255,6 +255,7 @@ class SQPController:
         self._filter_noise = {"R_v": np.asarray(scenario.noise.R_v, float),
                               "Q_d": est.q_d * U_d @ U_d.T, "q_floor": est.q_floor}
         self.backend = make_backend(backend, self.solver_options)
+        self._fixed = None  # (formulation, uncertainty, bounds) without covariance terms
         self.reset()
 
     # ------------------------------------------------------------------ names
@@ -528,16 +529,14 @@ class SQPController:
     def _fixed_bounds(self) -> tuple[stages.Uncertainty, stages.Bounds]:
         """Without covariance terms the uncertainty is zero and the bounds do not depend on
         the nominal: computed once per formulation (read-only arrays, shared by the steps)."""
-        cached = getattr(self, "_fixed", None)
-        if cached is None or cached[0] is not self.formulation:
+        if self._fixed is None or self._fixed[0] is not self.formulation:
             unc = stages.no_uncertainty(self.N)
             bounds = self._tighten(unc)
-            for part in (unc, bounds):
-                for value in vars(part).values():
-                    if isinstance(value, np.ndarray):
-                        value.setflags(write=False)
-            self._fixed = cached = (self.formulation, unc, bounds)
-        return cached[1], cached[2]
+            for value in (*vars(unc).values(), *vars(bounds).values()):
+                if isinstance(value, np.ndarray):
+                    value.setflags(write=False)
+            self._fixed = (self.formulation, unc, bounds)
+        return self._fixed[1], self._fixed[2]
 
     def _centre(self, U_bar, at: Linearised) -> np.ndarray:
         """Trust-region centre: the nominal projected into the tightened box, so a margin that

@@ -620,9 +620,10 @@ class Subproblem:
         gU -= term(np.einsum("kji,kj->ki", B, y))
         feas = [np.abs(val["c"]).max(initial=0.0), np.abs(val["x0_dev"]).max(initial=0.0)]
         comp, dual_feas = [0.0], [0.0]
-        if self._box() is not None:
+        box = self._box()
+        if box is not None:
             mu_hi, mu_lo = duals["box_hi"], duals["box_lo"]
-            u_hi, u_lo = self._box()
+            u_hi, u_lo = box
             gU += term(mu_hi) - term(mu_lo)
             feas.append(max(0.0, -u_hi.min(), -u_lo.min()))
             comp.append(max(np.abs(mu_hi * u_hi).max(), np.abs(mu_lo * u_lo).max()))
