@@ -282,6 +282,8 @@ def _run_pool(fn, tasks, workers, done) -> None:
 def _stop_pool(pool) -> None:
     """Cancel the queue and terminate the workers now (running runs are abandoned)."""
     procs = list((getattr(pool, "_processes", None) or {}).values())
+    # (taken before the shutdown, which drops the executor's reference to it)
+    manager = getattr(pool, "_executor_manager_thread", None)
     pool.shutdown(wait=False, cancel_futures=True)
     for p in procs:
         with contextlib.suppress(Exception):
@@ -292,7 +294,6 @@ def _stop_pool(pool) -> None:
     # Let the executor's manager thread finish closing its wake-up pipe now: at interpreter
     # exit concurrent.futures wakes every manager thread, and in Python 3.11 that races with a
     # thread still closing its pipe (an OSError printed as "Exception ignored ... _shutdown").
-    manager = getattr(pool, "_executor_manager_thread", None)
     if manager is not None:
         with contextlib.suppress(Exception):
             manager.join(timeout=5)

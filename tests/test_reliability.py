@@ -504,3 +504,21 @@ def test_sigint_stops_promptly_keeps_runs_and_resumes(tmp_path, cluster, signum)
     stored = {json.loads(line)["row"]["run_index"]: json.loads(line)["row"]
               for line in stream.read_text().splitlines()[1:]}
     assert [stored[i] for i in range(8)] == _rows(doc)
+
+
+def test_stop_pool_joins_the_executors_manager_thread():
+    """The pool stopped on an interrupt leaves no manager thread running: at interpreter exit
+    concurrent.futures would wake it while it closes its pipe (a traceback on stderr). The
+    thread is taken before ``shutdown``, which drops the executor's reference to it."""
+    import concurrent.futures
+    import multiprocessing
+
+    pool = concurrent.futures.ProcessPoolExecutor(
+        2, mp_context=multiprocessing.get_context("fork"))
+    for _ in range(4):
+        pool.submit(time.sleep, 2.0)
+    time.sleep(0.3)
+    manager = pool._executor_manager_thread
+    assert manager is not None and manager.is_alive()
+    mcrunner._stop_pool(pool)
+    assert not manager.is_alive()
