@@ -12,6 +12,7 @@ step of a millisecond or two is often descheduled once or more (a few ms each), 
 time of the whole step (``outside``) then includes; the short parts rarely are.
 
     python benchmarks/outside_solver.py [--N 20] [--steps 40] [--repeats 5] [--json OUT]
+        [--kernels numpy|numba]
     PYTHONHASHSEED=0 valgrind --tool=callgrind --callgrind-out-file=cg.R.out \
         python benchmarks/outside_solver.py --steps 15 --repeats R --count-only
 
@@ -71,11 +72,11 @@ class _Tape(QPBackend):
         return out
 
 
-def record(N: int, steps: int, seed: int = 0):
+def record(N: int, steps: int, seed: int = 0, kernels: str = "numpy"):
     """A closed loop of ``steps`` steps; returns the controller (its backend set to replay)."""
     sc = load("paper")
     sc = sc.replace(mpc=dataclasses.replace(sc.mpc, N=N))
-    ctrl = _Recorder(sc)
+    ctrl = _Recorder(sc, kernels=kernels)
     ctrl.backend = tape = _Tape(ctrl.backend)
     simulate(sc, ctrl, seed=seed, T_sim=steps * sc.mpc.Ts, progress=False)
     tape.replay = True
@@ -112,21 +113,25 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--json", default=None)
     ap.add_argument("--count-only", action="store_true")
+    ap.add_argument("--kernels", default="numpy", choices=("numpy", "numba"),
+                    help="the controller's kernels (pmpc_edu.compiled.kernel_set)")
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore", RuntimeWarning)
-    ctrl = record(args.N, args.steps)
+    ctrl = record(args.N, args.steps, kernels=args.kernels)
     rounds = [replay(ctrl) for _ in range(args.repeats)]
     if args.count_only:
         print(sum(len(r["outside"]) for r in rounds))
         return 0
     med = {k: [1e3 * float(np.median(r[k])) for r in rounds] for k in PARTS}
-    print(f"N = {args.N}, {len(rounds[0]['outside'])} steps x {args.repeats} rounds "
+    print(f"N = {args.N}, kernels {args.kernels}, {len(rounds[0]['outside'])} steps x "
+          f"{args.repeats} rounds "
           "(ms per SQP iteration, median per round; median of rounds)")
     for k in PARTS:
         print(f"{k:>11}: {np.median(med[k]):6.3f}   " + " ".join(f"{v:.3f}" for v in med[k]))
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump({"N": args.N, "ms": {k: float(np.median(v)) for k, v in med.items()},
+            json.dump({"N": args.N, "kernels": args.kernels,
+                       "ms": {k: float(np.median(v)) for k, v in med.items()},
                        "rounds_ms": med}, fh, indent=1)
     return 0
 

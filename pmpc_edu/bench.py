@@ -45,6 +45,7 @@ import time
 
 import numpy as np
 
+from .compiled import KERNELS, kernel_set
 from .controller import ProbabilisticNMPC
 from .metrics import timing_summary
 from .mpc.backends import (
@@ -195,10 +196,11 @@ class _Followers:
 class _RTIDriver(ProbabilisticNMPC):
     """The paper problem with one SQP iteration a step (Clarabel), driving the followers."""
 
-    def __init__(self, sc, names):
-        super().__init__(sc, max_iter=1)
+    def __init__(self, sc, names, kernels="numpy"):
+        super().__init__(sc, max_iter=1, kernels=kernels)
         self.followers = _Followers(
-            lambda backend: ProbabilisticNMPC(sc, max_iter=1, backend=backend), names)
+            lambda backend: ProbabilisticNMPC(sc, max_iter=1, backend=backend, kernels=kernels),
+            names)
         self.qp_marks: list[dict] = []
 
     def step(self, x_hat, P_hat=None, d_hat=None, t=0.0):
@@ -207,9 +209,9 @@ class _RTIDriver(ProbabilisticNMPC):
         return super().step(x_hat, P_hat, d_hat, t)
 
 
-def _rti_backends(sc, steps, seed, names) -> tuple[dict, dict]:
+def _rti_backends(sc, steps, seed, names, kernels="numpy") -> tuple[dict, dict]:
     """Per backend: qp_ms and rti_step_ms on the full probabilistic problem (item 4)."""
-    drv = _RTIDriver(sc, names)
+    drv = _RTIDriver(sc, names, kernels)
     simulate(sc, drv, seed, T_sim=(steps + 1) * sc.mpc.Ts, progress=False)
     out = {}
     for name in drv.followers.ctrls:
@@ -255,10 +257,10 @@ class _AlternatingPair(QPBackend):
         return out[order[-1][0]]
 
 
-def _paired_iterations(sc, steps, seed) -> dict:
+def _paired_iterations(sc, steps, seed, kernels="numpy") -> dict:
     """Closed loop in which every SQP iteration is solved by both backends (item 1)."""
     pair = _AlternatingPair()
-    ctrl = ProbabilisticNMPC(sc, backend=pair)
+    ctrl = ProbabilisticNMPC(sc, backend=pair, kernels=kernels)
     res = simulate(sc, ctrl, seed, T_sim=(steps + 1) * sc.mpc.Ts, progress=False)
     skip = int(res.iterations[0])  # the first step compiles and verifies
     rec = pair.rec
@@ -293,10 +295,10 @@ class RecordingController(ProbabilisticNMPC):
         return out
 
 
-def _step_times(sc, steps, seed, fast: bool) -> tuple[dict, dict]:
+def _step_times(sc, steps, seed, fast: bool, kernels="numpy") -> tuple[dict, dict]:
     """Wall and process-CPU time of ProbabilisticNMPC.step along a closed loop with one
     backend (item 2)."""
-    ctrl = RecordingController(sc, fast=fast)
+    ctrl = RecordingController(sc, fast=fast, kernels=kernels)
     res = simulate(sc, ctrl, seed, T_sim=(steps + 1) * sc.mpc.Ts, progress=False)
     return timing_summary(res.wall_time[1:]), timing_summary(ctrl.cpu[1:])
 
@@ -332,9 +334,10 @@ class _Compared(ProbabilisticNMPC):
     """The converged SQP; at every state it meets, the RTI controller and the CasADi solvers
     are given the same (x_hat, F_prev, d_hat, t) and timed."""
 
-    def __init__(self, sc, rti, casadi: bool, backends=()):
+    def __init__(self, sc, rti, casadi: bool, backends=(), kernels="numpy"):
         # both on the fast path; converged with the second-order subproblem
-        super().__init__(sc, formulation=DETERMINISTIC, max_iter=50, second_order=True)
+        super().__init__(sc, formulation=DETERMINISTIC, max_iter=50, second_order=True,
+                         kernels=kernels)
         self.rti = rti
         self.solvers, self.skipped = (_casadi_solvers(self) if casadi
                                       else ({}, {"casadi": "not requested"}))
@@ -344,7 +347,8 @@ class _Compared(ProbabilisticNMPC):
                                     *[f"{n}_cpu" for n in self.solvers])}
         self.followers = _Followers(
             lambda backend: ProbabilisticNMPC(sc, formulation=DETERMINISTIC, max_iter=50,
-                                              backend=backend, second_order=True),
+                                              backend=backend, second_order=True,
+                                              kernels=kernels),
             backends)
 
     def step(self, x_hat, P_hat=None, d_hat=None, t=0.0):
@@ -367,12 +371,12 @@ class _Compared(ProbabilisticNMPC):
         return r
 
 
-def _deterministic(sc, steps, seed, casadi: bool, backends=()) -> dict:
+def _deterministic(sc, steps, seed, casadi: bool, backends=(), kernels="numpy") -> dict:
     """Converged SQP, RTI, IPOPT and fatrop at the same states (item 3), and the converged SQP
     of every backend there (item 4)."""
     sc = sc.replace(obstacles=(), mpc=dataclasses.replace(sc.mpc, tol=1e-6))
-    conv = _Compared(sc, ProbabilisticNMPC(sc, formulation=DETERMINISTIC, max_iter=1), casadi,
-                     backends)
+    rti = ProbabilisticNMPC(sc, formulation=DETERMINISTIC, max_iter=1, kernels=kernels)
+    conv = _Compared(sc, rti, casadi, backends, kernels)
     simulate(sc, conv, seed, T_sim=(steps + 1) * sc.mpc.Ts, progress=False)
     out_backends = {}
     for name in conv.followers.ctrls:
@@ -466,14 +470,15 @@ def _meta(scenario, horizons, steps, seed, wall) -> dict:
     }
 
 
-def _one_horizon(scenario, N, steps, seed, casadi, backends=()) -> dict:
+def _one_horizon(scenario, N, steps, seed, casadi, backends=(), kernels="numpy") -> dict:
     sc = _scenario(scenario, N)
-    out = _paired_iterations(sc, steps, seed)
+    out = _paired_iterations(sc, steps, seed, kernels)
     paper_it = out.pop("paper_iterations")
-    out["fast_step_ms"], out["fast_step_cpu_ms"] = _step_times(sc, steps, seed, fast=True)
-    out["cvxpy_step_ms"], out["cvxpy_step_cpu_ms"] = _step_times(sc, steps, seed, fast=False)
-    rti, rti_skipped = _rti_backends(sc, steps, seed, backends)
-    det = _deterministic(sc, steps, seed, casadi, backends)
+    out["fast_step_ms"], out["fast_step_cpu_ms"] = _step_times(sc, steps, seed, True, kernels)
+    out["cvxpy_step_ms"], out["cvxpy_step_cpu_ms"] = _step_times(sc, steps, seed, False,
+                                                                 kernels)
+    rti, rti_skipped = _rti_backends(sc, steps, seed, backends, kernels)
+    det = _deterministic(sc, steps, seed, casadi, backends, kernels)
     gaps, gaps_rti, dU, dU_rti = det.pop("gaps")
     conv_it = det.pop("converged_iterations")
     conv, conv_skipped = det.pop("backends"), det.pop("backends_skipped")
@@ -526,7 +531,7 @@ def reproduce_wall_time(seed: int = 0) -> float:
 
 def run_bench(horizons=(20, 40, 60), steps: int = 30, json_out=None, *, scenario="paper",
               seed: int = 0, casadi: bool = True, progress=None,
-              time_reproduce: bool = False, backends=None) -> dict:
+              time_reproduce: bool = False, backends=None, kernels: str = "numpy") -> dict:
     """Run the benchmark for each horizon; return (and optionally write) the issue-8 JSON.
 
     Parameters
@@ -547,6 +552,9 @@ def run_bench(horizons=(20, 40, 60), steps: int = 30, json_out=None, *, scenario
         Called with a one-line message before each horizon.
     backends : sequence of str, str or None
         Backends measured per horizon (``"clarabel,osqp"``; default :func:`default_backends`).
+    kernels : {"numpy", "numba"}
+        The controllers' kernels (:func:`pmpc_edu.compiled.kernel_set`; recorded in
+        ``meta["kernels"]``).
 
     Returns
     -------
@@ -557,6 +565,7 @@ def run_bench(horizons=(20, 40, 60), steps: int = 30, json_out=None, *, scenario
     """
     horizons = parse_horizons(horizons)
     backends = default_backends() if backends is None else parse_backends(backends)
+    kernel_set(kernels)  # an unknown name, or numba missing, is named before any timing
     steps = check_limited("steps", steps, "bench_steps", minimum=2)
     seed = check_seed("seed", seed)
     if isinstance(scenario, str):
@@ -570,7 +579,7 @@ def run_bench(horizons=(20, 40, 60), steps: int = 30, json_out=None, *, scenario
         if progress is not None:
             progress(f"bench: N = {N}, {steps} steps")
         result["horizons"][str(N)] = _one_horizon(scenario, N, int(steps), seed, casadi,
-                                                  backends)
+                                                  backends, kernels)
     if time_reproduce:
         if progress is not None:
             progress("bench: timing the full reproduce job")
@@ -578,6 +587,7 @@ def run_bench(horizons=(20, 40, 60), steps: int = 30, json_out=None, *, scenario
     result["meta"] = _meta(scenario, horizons, int(steps), seed, time.perf_counter() - t0)
     result["meta"]["load_average_start"] = load0
     result["meta"]["backends"] = list(backends)
+    result["meta"]["kernels"] = kernels
     if json_out is not None:
         write_text_atomic(json_out, json.dumps(result, indent=1))
     return result
@@ -652,6 +662,9 @@ def add_parser(subparsers) -> None:
                    help="one backend only (same as --backends NAME)")
     p.add_argument("--no-reproduce", dest="time_reproduce", action="store_false",
                    help="do not time the full reproduce job")
+    p.add_argument("--kernels", default="numpy", choices=KERNELS,
+                   help="the controllers' rollout, linearisation and covariance kernels "
+                        "(default numpy; numba: pip install 'pmpc-edu[fast]')")
     p.set_defaults(func=run_cli)
 
 
@@ -668,7 +681,8 @@ def run_cli(args) -> int:
     result = run_bench(horizons, args.steps, args.json_out, scenario=args.scenario,
                        seed=args.seed, casadi=args.casadi,
                        progress=lambda m: print(m, file=sys.stderr),
-                       time_reproduce=args.time_reproduce, backends=args.backends)
+                       time_reproduce=args.time_reproduce, backends=args.backends,
+                       kernels=args.kernels)
     print(format_table(result))
     if result["reproduce_wall_s"] is not None:
         print(f"\nfull reproduce wall time: {result['reproduce_wall_s']:.1f} s")

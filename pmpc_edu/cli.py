@@ -70,6 +70,7 @@ def _cmd_scenario(args) -> int:
 
 
 def _add_simulate_parser(subparsers) -> None:
+    from .compiled import KERNELS
     from .mpc.backends import BACKENDS
     from .mpc.formulation import OBSTACLE_FORMS, VO_SIDE_RULES
 
@@ -105,6 +106,9 @@ def _add_simulate_parser(subparsers) -> None:
     p.add_argument("--seed", type=int_arg(0), default=0, metavar="S", help="noise seed (default 0)")
     p.add_argument("--backend", default="clarabel", choices=sorted(BACKENDS),
                    help="QP backend (default clarabel)")
+    p.add_argument("--kernels", default="numpy", choices=KERNELS,
+                   help="rollout, linearisation and covariance kernels (default numpy; numba: "
+                        "pip install 'pmpc-edu[fast]')")
     p.add_argument(
         "--T-sim",
         dest="T_sim",
@@ -155,6 +159,7 @@ def _cmd_simulate(args) -> int:
     result, metrics = simulate_job(
         sc, formulation, args.seed, T_sim=T_sim,
         progress=False if args.no_progress else None, backend=args.backend,
+        kernels=args.kernels,
     )
     with Outputs() as tx:
         write_json(out, metrics, outputs=tx)

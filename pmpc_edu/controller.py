@@ -73,7 +73,7 @@ class ProbabilisticNMPC(SQPController):
     formulation : Formulation or None
         Name the formulation directly instead (then the five arguments above stay at their
         defaults).
-    max_obstacles, max_iter, solver_options, backend, kkt_tol, second_order :
+    max_obstacles, max_iter, solver_options, backend, kkt_tol, second_order, kernels :
         As for :class:`~pmpc_edu.mpc.sqp.SQPController` (``backend`` overrides ``fast``).
     """
 
@@ -83,7 +83,7 @@ class ProbabilisticNMPC(SQPController):
                  max_iter: int | None = None, solver_options: dict | None = None,
                  fast: bool = True, terminal_set: bool = False,
                  formulation: Formulation | None = None, backend=None, kkt_tol: float | None = None,
-                 second_order: bool = False):
+                 second_order: bool = False, kernels: str = "numpy"):
         if not isinstance(fast, bool):
             raise ValueError(f"fast must be True or False, got {fast!r}")
         if formulation is None:
@@ -97,4 +97,4 @@ class ProbabilisticNMPC(SQPController):
             backend = "clarabel" if fast else "cvxpy"
         super().__init__(scenario, formulation, max_iter=max_iter, max_obstacles=max_obstacles,
                          backend=backend, solver_options=solver_options, kkt_tol=kkt_tol,
-                         second_order=second_order)
+                         second_order=second_order, kernels=kernels)

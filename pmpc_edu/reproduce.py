@@ -100,7 +100,8 @@ def _git_commit() -> str | None:
 
 #: Fields of ``SimResult.meta`` copied into the ``meta`` block of a job's metrics.
 _JOB_META = (
-    "controller formulation tightening eps obstacles max_iter seed scenario scenario_sha256 T_sim "
+    "controller formulation tightening eps obstacles max_iter kernels seed scenario "
+    "scenario_sha256 T_sim "
     "config "
     "package_versions"
 ).split()
@@ -113,6 +114,7 @@ def simulate_job(
     T_sim=None,
     progress: bool | None = None,
     backend: str = "clarabel",
+    kernels: str = "numpy",
 ) -> tuple[SimResult, dict]:
     """One closed loop and its metrics, with the configuration in ``metrics["meta"]``.
 
@@ -129,6 +131,8 @@ def simulate_job(
         Duration [s] (default: the scenario's).
     backend : str
         QP backend (:data:`pmpc_edu.mpc.backends.BACKENDS`).
+    kernels : {"numpy", "numba"}
+        The controller's kernels (:func:`pmpc_edu.compiled.kernel_set`).
 
     Returns
     -------
@@ -143,7 +147,7 @@ def simulate_job(
     sc = _scenario(scenario)
     T_sim = None if T_sim is None else check_positive("T_sim", T_sim)
     seed = check_seed("seed", seed)
-    ctrl = SQPController(sc, formulation, backend=backend)
+    ctrl = SQPController(sc, formulation, backend=backend, kernels=kernels)
     t0 = time.perf_counter()
     result = simulate(sc, ctrl, seed=seed, T_sim=T_sim, progress=progress)
     # a run that stopped before its first step has no metrics, only its meta (aborted)

@@ -46,7 +46,8 @@ def package_versions() -> dict:
     import platform
 
     out = {"python": platform.python_version()}
-    for name in ("pmpc-edu", "numpy", "scipy", "cvxpy", "clarabel", "control", "matplotlib"):
+    for name in ("pmpc-edu", "numpy", "scipy", "cvxpy", "clarabel", "control", "matplotlib",
+                 "numba"):
         try:
             out[name] = md.version(name)
         except md.PackageNotFoundError:
@@ -533,6 +534,7 @@ def simulate(scenario, controller: SQPController, seed=0, *, T_sim: float | None
         "eps": controller.eps,
         "obstacles": controller.obstacle_form,
         "max_iter": controller.max_iter,
+        "kernels": controller.kernels.name,
         "seed": entropy,
         "scenario": scenario.name,
         "scenario_sha256": scenario.sha256,

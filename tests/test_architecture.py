@@ -26,6 +26,7 @@ LAYERS = {
     "pmpc_edu.covariance": 4,
     "pmpc_edu.estimation": 4,
     "pmpc_edu.terminal": 5,
+    "pmpc_edu.compiled": 5,  # numba versions of discretize's and covariance's hot recursions
     "pmpc_edu.scenarios": 5,
     "pmpc_edu.mpc.formulation": 5,
     "pmpc_edu.mpc.elimination": 4,  # numpy and scipy only; the fast path builds on it

@@ -148,6 +148,8 @@ CLI_CASES = [
     ("bench-steps", ["bench", "--steps", "1"], "--steps", None),
     ("bench-json-under-file", ["bench", "--json", "afile/x"], "--json", _afile),
     ("bench-seed", ["bench", "--seed", "-1"], "--seed", None),
+    ("bench-kernels", ["bench", "--kernels", "fortran"], "--kernels", None),
+    ("simulate-kernels", ["simulate", "--kernels", "C", "--json", "m.json"], "--kernels", None),
     ("scenario-show-unknown", ["scenario", "show", "nope"], "nope", None),
 ]
 
@@ -215,6 +217,9 @@ API_CASES = [
     ("bench-steps", lambda tmp: bench.run_bench(horizons="10", steps=1), "steps", None),
     ("bench-json", lambda tmp: bench.run_bench(horizons="10", json_out="afile/b.json"),
      "json_out", _afile),
+    ("bench-kernels", lambda tmp: bench.run_bench(horizons="10", kernels="C"), "kernels", None),
+    ("controller-kernels", lambda tmp: ProbabilisticNMPC(scenarios.load("paper"), kernels=1), "kernels",
+     None),
     ("reproduce-out-file", lambda tmp: reproduce.reproduce("afile"), "out_dir", _afile),
     ("reproduce-seed", lambda tmp: reproduce.reproduce("r", seed=1.5), "seed", None),
     ("save-under-file", lambda tmp: _tiny_result().save("afile/x"), "path", _afile),

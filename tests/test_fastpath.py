@@ -332,6 +332,18 @@ def test_bench_layout_and_cli(tmp_path, capsys):
     assert args.func(args) == 0
     assert "| N = 3 |" in capsys.readouterr().out
     assert json.loads(out.read_text())["meta"]["steps"] == 2
+    assert res["meta"]["kernels"] == "numpy"
+
+
+def test_bench_with_the_compiled_kernels_records_them():
+    pytest.importorskip("numba")
+    from pmpc_edu import bench
+
+    res = bench.run_bench("3", steps=2, scenario=str(DATA / "short.toml"), casadi=False,
+                          backends="clarabel", kernels="numba")
+    assert res["meta"]["kernels"] == "numba"
+    entry = res["horizons"]["3"]["backends"]["clarabel"]
+    assert 0 < entry["qp_ms"] < entry["rti_step_ms"]
 
 
 def test_bench_backend_ratios_with_casadi():

@@ -3,7 +3,9 @@
 Every reference here is written out in the test, one stage (one obstacle, one row) at a time,
 and shares no code with the package: the Riccati recursion and the covariance recursion in
 their textbook form, the USV's right-hand side and an RK4 step, the time to collision from the
-quadratic, the margins row by row. Inputs are random (seeded generators).
+quadratic, the margins row by row. Inputs are random (seeded generators). The rollout, the
+linearisation and the covariance stage are checked in both kernel sets
+(:func:`pmpc_edu.compiled.kernel_set`: numpy's and, where numba is installed, the compiled one).
 """
 
 from __future__ import annotations
@@ -13,8 +15,8 @@ import math
 import numpy as np
 import pytest
 
-from pmpc_edu.covariance import augmented_propagation, riccati_recursion
-from pmpc_edu.discretize import rk4_linearise, rk4_rollout
+from pmpc_edu import compiled
+from pmpc_edu.covariance import riccati_recursion
 from pmpc_edu.model import slopes_and_jacobian, thruster_matrix
 from pmpc_edu.mpc import stages
 from pmpc_edu.obstacles import Obstacle
@@ -27,6 +29,14 @@ P_USV = USVParams(25, 3.75, 10, 40, 5, 1.2, 0.6)
 def _psd(rng, n, shift=0.0):
     L = rng.normal(size=(n, n))
     return L @ L.T + shift * np.eye(n)
+
+
+@pytest.fixture(params=compiled.KERNELS)
+def kernels(request):
+    """Each kernel set; the compiled one skips without numba (the ``fast`` extra)."""
+    if request.param == "numba" and not compiled.available():
+        pytest.skip("numba is not installed (pip install 'pmpc-edu[fast]')")
+    return compiled.kernel_set(request.param)
 
 
 def _close(a, b, rtol):
@@ -65,7 +75,7 @@ def _reference_covariance_stage(A_d, B_d, P_hat, Q_xi, R, P_f, W_d):
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("N", [1, 7, 20])
-def test_augmented_propagation_equals_the_per_stage_recursions(seed, N):
+def test_augmented_propagation_equals_the_per_stage_recursions(seed, N, kernels):
     rng = np.random.default_rng(seed)
     A_d = np.eye(6) + 0.1 * rng.normal(size=(N, 6, 6))
     B_d = 0.1 * rng.normal(size=(N, 6, 4))
@@ -75,7 +85,7 @@ def test_augmented_propagation_equals_the_per_stage_recursions(seed, N):
     R = _psd(rng, 4, shift=1.0)
     P_f = _psd(rng, 10)
     W_d = 0.1 * _psd(rng, 4)
-    K, Sigma, Sigma_u, J_v = augmented_propagation(A_d, B_d, P_hat, Q_xi, R, P_f, W_d)
+    K, Sigma, Sigma_u, J_v = kernels.augmented_propagation(A_d, B_d, P_hat, Q_xi, R, P_f, W_d)
     K_ref, Sigma_ref, Sigma_u_ref, J_ref = _reference_covariance_stage(A_d, B_d, P_hat, Q_xi, R,
                                                                        P_f, W_d)
     assert K.shape == (N, 4, 10) and Sigma.shape == (N + 1, 10, 10)
@@ -157,11 +167,11 @@ def test_slopes_and_jacobian_equal_the_model_point_by_point():
     np.testing.assert_array_equal(A2.reshape(12, 6, 6), A)
 
 
-def test_rk4_linearise_equals_the_per_stage_step_and_its_derivatives():
+def test_rk4_linearise_equals_the_per_stage_step_and_its_derivatives(kernels):
     rng = np.random.default_rng(5)
     x, F = _random_states(rng, 10)
     h = 0.1
-    x_next, A_d, B_d = rk4_linearise(x, F, P_USV, h)
+    x_next, A_d, B_d = kernels.linearise(x, F, P_USV, h)
     for k in range(len(x)):
         _close(x_next[k], _rk4_point(x[k], F[k], P_USV, h), 1e-13)
         _close(A_d[k], _central_difference(lambda z, k=k: _rk4_point(z, F[k], P_USV, h), x[k]),
@@ -170,17 +180,17 @@ def test_rk4_linearise_equals_the_per_stage_step_and_its_derivatives():
                1e-7)
 
 
-def test_rk4_rollout_equals_the_step_by_step_loop():
+def test_rk4_rollout_equals_the_step_by_step_loop(kernels):
     rng = np.random.default_rng(6)
     x0 = _random_states(rng, 1)[0][0]
     F = rng.normal(size=(15, 4)) * 10.0
-    X = rk4_rollout(x0, F, P_USV, 0.1)
+    X = kernels.rollout(x0, F, P_USV, 0.1)
     ref = [x0]
     for k in range(len(F)):
         ref.append(_rk4_point(ref[-1], F[k], P_USV, 0.1))
     assert X.shape == (16, 6)
     _close(X, np.array(ref), 1e-13)
-    assert rk4_rollout(x0, np.zeros((0, 4)), P_USV, 0.1).shape == (1, 6)
+    assert kernels.rollout(x0, np.zeros((0, 4)), P_USV, 0.1).shape == (1, 6)
 
 
 # --------------------------------------------------------------------------- margins

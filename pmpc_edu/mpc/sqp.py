@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..compiled import kernel_set
 from ..estimation import observable_subspace
 from ..metrics import BINDING_TOL
 from ..obstacles import Obstacle
@@ -170,6 +171,10 @@ class SQPController:
         fast local convergence when the SQP iterates to convergence. Default False
         (Gauss-Newton throughout; a real-time iteration gains
         nothing from it, and its subproblem stays the smaller one).
+    kernels : {"numpy", "numba"}
+        Implementation of the rollout, the linearisation and the covariance stage
+        (:func:`pmpc_edu.compiled.kernel_set`): numpy's (default), or the same formulas
+        compiled by numba (the ``fast`` extra), a few times faster outside the QP.
 
     Notes
     -----
@@ -194,7 +199,8 @@ class SQPController:
     def __init__(self, scenario, formulation: Formulation | None = None, *,
                  max_iter: int | None = None, max_obstacles: int | None = None,
                  backend: str | QPBackend = "clarabel", solver_options: dict | None = None,
-                 kkt_tol: float | None = None, second_order: bool = False):
+                 kkt_tol: float | None = None, second_order: bool = False,
+                 kernels: str = "numpy"):
         formulation = Formulation.paper() if formulation is None else formulation
         if not isinstance(formulation, Formulation):
             raise ValueError(f"formulation must be a Formulation, got {formulation!r}")
@@ -255,6 +261,7 @@ class SQPController:
         self._filter_noise = {"R_v": np.asarray(scenario.noise.R_v, float),
                               "Q_d": est.q_d * U_d @ U_d.T, "q_floor": est.q_floor}
         self.backend = make_backend(backend, self.solver_options)
+        self.kernels = kernel_set(kernels)
         self._fixed = None  # (formulation, uncertainty, bounds) without covariance terms
         self.reset()
 
@@ -408,7 +415,7 @@ class SQPController:
                 break
             step = float(np.max(np.abs(out.U - U_bar)))
             steps.append(step)
-            X_new = stages.rollout(ctx.x_hat, out.U, ctx.d_hat, self.p, self.Ts)
+            X_new = stages.rollout(ctx.x_hat, out.U, ctx.d_hat, self.p, self.Ts, self.kernels)
             # the first step is always taken: its merit is needed only if another follows
             last = best is None and it >= self.max_iter
             merit = np.nan if last else self._merit(out.U, X_new, ctx, at)
@@ -498,13 +505,16 @@ class SQPController:
         f = self.formulation
         with clock("linearise"):
             if X_bar is None:
-                X_bar = stages.rollout(ctx.x_hat, U_bar, ctx.d_hat, self.p, self.Ts)
+                X_bar = stages.rollout(ctx.x_hat, U_bar, ctx.d_hat, self.p, self.Ts,
+                                       self.kernels)
             lin = stages.linearise_plan(X_bar, U_bar, ctx.d_hat, self.p, self.Ts,
-                                        stages=self.sub.second_order)  # kept for the curvature
+                                        stages=self.sub.second_order,  # for the curvature
+                                        kernels=self.kernels)
         with clock("covariance"):
             if f.covariance:
                 unc = stages.propagate_uncertainty(lin, ctx.P_hat, self.Q_xi, self.R, self.P_f,
-                                                   self.scenario.noise.W_d, **self._filter_noise)
+                                                   self.scenario.noise.W_d, **self._filter_noise,
+                                                   kernels=self.kernels)
                 bounds = self._tighten(unc)
             else:
                 unc, bounds = self._fixed_bounds()
@@ -581,7 +591,7 @@ class SQPController:
         at = self._linearise(ctx, U, clock)
         if self.formulation.input_bounds:
             U = fallback.clip_to_box(U, at.bounds.u_bound)
-        X = stages.rollout(ctx.x_hat, U, ctx.d_hat, self.p, self.Ts)  # the plan actually kept
+        X = stages.rollout(ctx.x_hat, U, ctx.d_hat, self.p, self.Ts, self.kernels)  # kept
         dU = np.diff(np.vstack([self.F_prev, U]), axis=0)
         return self._result(ctx, U, dU, X, at, kind, out, it, solve_time, t0, clock,
                             is_fallback=True)
