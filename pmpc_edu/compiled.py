@@ -29,6 +29,7 @@ import numpy as np
 from . import covariance, discretize
 from .model import disturbance_matrix, thruster_matrix
 from .params import USVParams
+from .validation import check_positive
 
 try:
     import numba
@@ -214,18 +215,21 @@ def _linearise(x, tau, B_c, c, h):
 def rollout(x0, F, p: USVParams, Ts: float) -> np.ndarray:
     """:func:`pmpc_edu.discretize.rk4_rollout`, compiled: states (N+1, 6) of N RK4 steps from
     x0 (6,) with the total thrust F (N, 4) held over each."""
+    Ts = check_positive("Ts", Ts)
     c, T, _ = _constants(p)
     tau = np.asarray(F, float) @ T.T
-    return _rollout(np.asarray(x0, float), tau, c, float(Ts))
+    return _rollout(np.asarray(x0, float), tau, c, Ts)
 
 
 def linearise(x, F, p: USVParams, Ts: float):
     """:func:`pmpc_edu.discretize.rk4_linearise` (``stages=False``), compiled: the RK4 map
-    x_next (N, 6) and its Jacobians A_d (N, 6, 6), B_d (N, 6, 4) at x (N, 6), F (N, 4)."""
+    x_next (N, 6) and its Jacobians A_d (N, 6, 6), B_d (N, 6, 4) at x (N, 6), F (N, 4) (a
+    batch: one leading axis, where numpy's takes any)."""
+    Ts = check_positive("Ts", Ts)
     c, T, B_c = _constants(p)
     x = np.ascontiguousarray(x, dtype=float)
     tau = np.asarray(F, float) @ T.T
-    return _linearise(x, tau, B_c, c, float(Ts))
+    return _linearise(x, tau, B_c, c, Ts)
 
 
 # ---------------------------------------------------------------------- covariance
@@ -373,7 +377,12 @@ def _augmented_propagation(A_d, B_d, P_hat, Q_xi, R, P_f, W_d):
 
 def augmented_propagation(A_d, B_d, P_hat, Q_xi, R, P_f, W_d):
     """:func:`pmpc_edu.covariance.augmented_propagation`, compiled (inputs not validated):
-    ``K_anc (N, 4, 10), Sigma (N+1, 10, 10), Sigma_u (N, 4, 4), J_v``."""
+    ``K_anc (N, 4, 10), Sigma (N+1, 10, 10), Sigma_u (N, 4, 4), J_v``.
+
+    The weights must be symmetric (as the controller's are, checked at its construction): the
+    block form of the Riccati stage reads :math:`P_{21}` as :math:`P_{12}^T`, and the 4 x 4
+    system :math:`S_{FF} + R` is solved by Cholesky (``LinAlgError`` unless positive definite,
+    which it is for R > 0)."""
     K, Sigma, Sigma_u, J_v = _augmented_propagation(
         *(np.ascontiguousarray(a, dtype=float) for a in (A_d, B_d, P_hat, Q_xi, R, P_f, W_d)))
     return K, Sigma, Sigma_u, float(J_v)

@@ -28,6 +28,16 @@ def test_unknown_kernels_are_refused_with_the_names():
         ProbabilisticNMPC(load("paper"), kernels="C")
 
 
+@needs_numba
+def test_compiled_rk4_refuses_a_step_length_that_is_not_positive():
+    sc = load("paper")
+    for Ts in (0.0, -0.1, float("nan")):
+        with pytest.raises(ValueError, match="Ts"):
+            compiled.rollout(np.zeros(6), np.zeros((3, 4)), sc.usv, Ts)
+        with pytest.raises(ValueError, match="Ts"):
+            compiled.linearise(np.zeros((3, 6)), np.zeros((3, 4)), sc.usv, Ts)
+
+
 def test_numba_kernels_without_numba_say_how_to_install_it(monkeypatch):
     monkeypatch.setattr(compiled, "numba", None)
     with pytest.raises(ValueError, match=r"pmpc-edu\[fast\]"):
