@@ -31,6 +31,7 @@ import warnings
 
 import numpy as np
 
+from pmpc_edu.compiled import KERNELS
 from pmpc_edu.controller import ProbabilisticNMPC
 from pmpc_edu.mpc.backends import QPBackend
 from pmpc_edu.scenarios import load
@@ -113,7 +114,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--json", default=None)
     ap.add_argument("--count-only", action="store_true")
-    ap.add_argument("--kernels", default="numpy", choices=("numpy", "numba"),
+    ap.add_argument("--kernels", default="numpy", choices=KERNELS,
                     help="the controller's kernels (pmpc_edu.compiled.kernel_set)")
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore", RuntimeWarning)

@@ -36,7 +36,7 @@ try:
 except ImportError:  # the optional extra is not installed
     numba = None
 
-__all__ = ["KERNELS", "Kernels", "kernel_set", "available", "rollout", "linearise",
+__all__ = ["KERNELS", "Kernels", "NUMPY", "kernel_set", "available", "rollout", "linearise",
            "augmented_propagation"]
 
 #: The kernel sets a controller can use (:func:`kernel_set`).
@@ -75,7 +75,7 @@ def kernel_set(name: str = "numpy") -> Kernels:
     implementations, or ``"numba"``, this module's compiled ones (needs numba: ``pip install
     pmpc-edu[fast]``)."""
     if name == "numpy":
-        return _NUMPY
+        return NUMPY
     if name == "numba":
         if numba is None:
             raise ValueError("kernels='numba' needs numba (pip install 'pmpc-edu[fast]'); "
@@ -275,8 +275,6 @@ def _mm(X, Y, out, trans_x=False, trans_y=False, accumulate=False):
     for i in range(n):
         for q in range(inner):
             a = X[q, i] if trans_x else X[i, q]
-            if a == 0.0:
-                continue
             if trans_y:
                 for j in range(cols):
                     out[i, j] += a * Y[j, q]
@@ -342,22 +340,19 @@ def _augmented_propagation(A_d, B_d, P_hat, Q_xi, R, P_f, W_d):
     J_v = 0.0
     for k in range(N):
         Sk = Sigma[k]
-        # Phi = A + B K = [[A_d + B_d K_x, B_d + B_d K_F], [K_x, I + K_F]]
-        Phi[:nx, :nx] = A_d[k]
-        Phi[:nx, nx:] = B_d[k]
-        Phi[nx:, :] = 0.0
+        # the thrust's map C = E_F + K_k; Phi = A + B K = [[A_d, 0], [0, 0]] + [B_d; I] C
+        C[:, :] = K[k]
         for i in range(m):
-            Phi[nx + i, nx + i] = 1.0
-        _mm(B_d[k], K[k], Phi[:nx, :], accumulate=True)
-        Phi[nx:, :] += K[k]
+            C[i, nx + i] += 1.0
+        Phi[:nx, :nx] = A_d[k]
+        Phi[:nx, nx:] = 0.0
+        _mm(B_d[k], C, Phi[:nx, :], accumulate=True)
+        Phi[nx:, :] = C
         _mm(Phi, Sk, PS)
         _mm(PS, Phi, Sigma[k + 1], trans_y=True)
         _mm(B_d[k], W_d, BW)
         _mm(BW, B_d[k], Sigma[k + 1, :nx, :nx], trans_y=True, accumulate=True)
         _symmetrise(Sigma[k + 1])
-        C[:, :] = K[k]
-        for i in range(m):
-            C[i, nx + i] += 1.0
         _mm(C, Sk, CS)
         _mm(CS, C, Sigma_u[k], trans_y=True)
         _symmetrise(Sigma_u[k])
@@ -389,5 +384,6 @@ def augmented_propagation(A_d, B_d, P_hat, Q_xi, R, P_f, W_d):
 
 
 
-_NUMPY = Kernels("numpy", discretize.rk4_rollout, discretize.rk4_linearise,
-                 covariance.augmented_propagation)
+#: numpy's kernels, the reference implementations (``kernel_set("numpy")``).
+NUMPY = Kernels("numpy", discretize.rk4_rollout, discretize.rk4_linearise,
+                covariance.augmented_propagation)

@@ -34,9 +34,8 @@ import numpy as np
 from scipy.linalg.lapack import dpbtrf as _pbtrf
 
 from .. import obstacles as obs
-from ..compiled import Kernels
+from ..compiled import NUMPY, Kernels
 from ..covariance import (
-    augmented_propagation,
     covariance_cost,
     estimator_recursion,
     riccati_recursion,
@@ -47,7 +46,6 @@ from ..discretize import (
     augment,
     rk4_hessian,
     rk4_linearise,
-    rk4_rollout,
 )
 from ..model import inertial_velocity
 from ..params import NF, NX
@@ -251,26 +249,25 @@ def preview_reference(scenario, t: float, psi_now: float, d_hat: np.ndarray) -> 
     return Reference(ref, np.concatenate([ref[-1], -np.asarray(d_hat, float)]))
 
 
-def rollout(x_hat, U, d_hat, p, Ts: float, kernels: Kernels | None = None) -> np.ndarray:
+def rollout(x_hat, U, d_hat, p, Ts: float, kernels: Kernels = NUMPY) -> np.ndarray:
     """Nonlinear mean prediction X (N+1, 6): one RK4 step (:eq:`eq-rk4`) per stage with the
     thrust U[k] plus :math:`\\hat d` held (:ref:`choice-discretisation`); ``kernels``: the
     implementation (:func:`pmpc_edu.compiled.kernel_set`, default numpy's)."""
-    roll = rk4_rollout if kernels is None else kernels.rollout
-    return roll(x_hat, np.asarray(U, float) + d_hat, p, Ts)
+    return kernels.rollout(x_hat, np.asarray(U, float) + d_hat, p, Ts)
 
 
 def linearise_plan(X_bar, U_bar, d_hat, p, Ts: float, stages: bool = False,
-                   kernels: Kernels | None = None) -> Linearisation:
+                   kernels: Kernels = NUMPY) -> Linearisation:
     """Exact RK4 Jacobians along the nominal plan (:eq:`eq-rk4-jacobian`) and the affine terms
     :math:`c_k = f_d(\\bar x_k, \\bar F_k + \\hat d) - A_k\\bar x_k - B_k\\bar F_k`;
     ``stages=True`` keeps the RK4 stages for the curvature at the same points (numpy's
     :func:`~pmpc_edu.discretize.rk4_linearise` then, whatever ``kernels`` says)."""
-    if stages or kernels is None:
-        _, A, B, *rk4 = rk4_linearise(X_bar[:-1], U_bar + d_hat, p, Ts, stages=stages)
+    if stages:
+        _, A, B, rk4 = rk4_linearise(X_bar[:-1], U_bar + d_hat, p, Ts, stages=True)
     else:
-        (_, A, B), rk4 = kernels.linearise(X_bar[:-1], U_bar + d_hat, p, Ts), ()
+        (_, A, B), rk4 = kernels.linearise(X_bar[:-1], U_bar + d_hat, p, Ts), None
     c = affine_term(X_bar[1:], A, B, X_bar[:-1], U_bar)
-    return Linearisation(X_bar, U_bar, A, B, c, rk4[0] if rk4 else None)
+    return Linearisation(X_bar, U_bar, A, B, c, rk4)
 
 
 def no_uncertainty(N: int) -> Uncertainty:
@@ -281,7 +278,7 @@ def no_uncertainty(N: int) -> Uncertainty:
 
 def propagate_uncertainty(lin: Linearisation, P_hat, Q_xi, R, P_f, W_d, *, R_v=None,
                           Q_d=None, q_floor: float = 0.0,
-                          kernels: Kernels | None = None) -> Uncertainty:
+                          kernels: Kernels = NUMPY) -> Uncertainty:
     """Covariances along the linearisation.
 
     Ancillary gains by the backward Riccati recursion (:eq:`eq-ancillary-riccati`), then one of
@@ -312,7 +309,7 @@ def propagate_uncertainty(lin: Linearisation, P_hat, Q_xi, R, P_f, W_d, *, R_v=N
         Covariance of the disturbance acting over one sample.
     R_v : (6, 6) array, Q_d : (4, 4) array, q_floor : float
         Only for the joint covariance (see above).
-    kernels : Kernels or None
+    kernels : Kernels
         The implementation of the (6, 6) case (:func:`pmpc_edu.compiled.kernel_set`; default
         numpy's).
     """
@@ -325,8 +322,8 @@ def propagate_uncertainty(lin: Linearisation, P_hat, Q_xi, R, P_f, W_d, *, R_v=N
                                                       np.eye(NX), float(q_floor))
         J_v = covariance_cost(Sigma, K_anc, Q_xi, R, P_f)
         return Uncertainty(Sigma_x, Sigma_u, K_anc, float(J_v))
-    propagate = augmented_propagation if kernels is None else kernels.augmented_propagation
-    K_anc, Sigma, Sigma_u, J_v = propagate(lin.A, lin.B, P_hat, Q_xi, R, P_f, W_d)
+    K_anc, Sigma, Sigma_u, J_v = kernels.augmented_propagation(lin.A, lin.B, P_hat, Q_xi, R,
+                                                               P_f, W_d)
     return Uncertainty(Sigma[:, :NX, :NX], Sigma_u, K_anc, J_v)
 
 
